@@ -1,0 +1,1 @@
+"""The ``kinect-eval`` command line: thin wrappers over :mod:`kinect_eval.pipeline` and friends."""

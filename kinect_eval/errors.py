@@ -1,0 +1,57 @@
+"""One exception hierarchy. Only the CLI turns these into a message and an exit code."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+class KinectEvalError(Exception):
+    """Base of every error a user's input or request can cause."""
+
+    exit_code = 1
+
+
+class InputFileError(KinectEvalError):
+    """A file that cannot be read as what it should be. The message names the file."""
+
+    def __init__(self, path: str | Path | None, problem: str) -> None:
+        self.path = Path(path) if path is not None else None
+        self.problem = problem
+        where = f"{self.path}: " if self.path is not None else ""
+        super().__init__(f"{where}{problem}")
+
+
+class UnknownFormatError(InputFileError):
+    """A file whose layout matches none of the known layouts."""
+
+
+class ManifestError(KinectEvalError):
+    """A session manifest that does not follow the schema (names the file and the key)."""
+
+
+class MarkerSetError(KinectEvalError):
+    """A marker set that does not fit a recording (names the landmark and the labels)."""
+
+
+class ModelError(KinectEvalError):
+    """A human model file that cannot be turned into a kinematic model."""
+
+
+class CalibrationError(KinectEvalError):
+    """Two recordings that cannot be calibrated against each other."""
+
+
+class FusionError(KinectEvalError):
+    """Recordings that cannot be fused (no usable frames, no common joints...)."""
+
+
+class OutputError(KinectEvalError):
+    """An output location that cannot be written (exists and is not empty, ...)."""
+
+
+class ValidationFailed(KinectEvalError):
+    """A session with one or more problems; ``problems`` lists them all."""
+
+    def __init__(self, problems: list[str]) -> None:
+        self.problems = list(problems)
+        super().__init__(f"{len(self.problems)} problem(s):\n" + "\n".join(self.problems))

@@ -1,0 +1,1 @@
+"""Everything that touches files: loaders, writers, the session manifest, package data."""
