@@ -1,0 +1,1 @@
+"""Simulated sessions of a protocol, in the real file formats, with ground truth."""
