@@ -1,0 +1,72 @@
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from kinect_eval.evaluate import (
+    improvement_pct,
+    joint_errors_m,
+    segment_errors_m,
+    summarise_columns,
+    total_row,
+)
+from kinect_eval.joints import RETAINED_JOINTS
+
+NAMES = ["spine_base", *RETAINED_JOINTS]
+
+
+def _skeleton(rng, n=10):
+    return rng.normal(0.0, 0.3, (n, len(NAMES), 3))
+
+
+def test_body_frame_error_ignores_rigid_motion(rng):
+    ref = _skeleton(rng)
+    r = Rotation.random(random_state=1).as_matrix()
+    est = ref @ r.T + np.array([0.5, 1.0, -2.0])
+    err = joint_errors_m(est, NAMES, ref, NAMES, frame="body")
+    np.testing.assert_allclose(err, 0.0, atol=1e-12)
+    world = joint_errors_m(est, NAMES, ref, NAMES, frame="world")
+    assert np.nanmin(world) > 0.0
+
+
+def test_world_error_is_distance(rng):
+    ref = _skeleton(rng)
+    est = ref.copy()
+    est[:, NAMES.index("wrist_l"), 0] += 0.1
+    err = joint_errors_m(est, NAMES, ref, NAMES, frame="world")
+    k = RETAINED_JOINTS.index("wrist_l")
+    np.testing.assert_allclose(err[:, k], 0.1)
+    assert np.allclose(np.delete(err, k, axis=1), 0.0)
+
+
+def test_missing_frame_gives_nan(rng):
+    ref = _skeleton(rng)
+    est = ref.copy()
+    est[3, 0] = np.nan  # spine base lost in frame 3: no body frame there
+    err = joint_errors_m(est, NAMES, ref, NAMES, frame="body")
+    assert np.isnan(err[3]).all() and np.isfinite(np.delete(err, 3, axis=0)).all()
+
+
+def test_skeleton_without_body_frame_joints_is_refused(rng):
+    ref = _skeleton(rng)
+    with pytest.raises(KeyError):
+        joint_errors_m(ref[:, 1:], NAMES[1:], ref, NAMES, frame="body")
+
+
+def test_segment_errors(rng):
+    ref = _skeleton(rng)
+    est = ref.copy()
+    est[:, NAMES.index("elbow_r")] = ref[:, NAMES.index("shoulder_r")] + np.array([0, 0, 0.3])
+    lengths, err = segment_errors_m(est, NAMES, ref, NAMES)
+    assert lengths.shape == (10, 14)
+    np.testing.assert_allclose(lengths[:, 1], 0.3)  # upper_arm_r
+    assert np.allclose(err[:, 3:], 0.0)
+
+
+def test_summaries():
+    v = np.array([[1.0, np.nan], [3.0, 2.0]])
+    mean, sd, n = summarise_columns(v)
+    np.testing.assert_allclose(mean, [2.0, 2.0])
+    np.testing.assert_allclose(sd, [1.0, 0.0])
+    np.testing.assert_array_equal(n, [2, 1])
+    assert total_row(np.array([100.0, 50.0, np.nan]), np.array([10.0, 20.0, 5.0])) == (75.0, 15.0)
+    assert round(improvement_pct(124.0, 106.0), 1) == 14.5
