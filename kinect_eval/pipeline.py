@@ -1,0 +1,734 @@
+"""The Python API behind ``kinect-eval run``: everything the CLI does, a notebook can do.
+
+>>> from kinect_eval.pipeline import RunOptions, run_session       # doctest: +SKIP
+>>> result = run_session("my_session", "results", RunOptions(frame="body", jobs=2))
+>>> result.table2.head()                                            # doctest: +SKIP
+
+Stages, per trial (trials run in parallel processes with ``jobs > 1``; each trial's work is
+deterministic, so the tables are identical to ``jobs = 1``):
+
+1. reference joint centres from the C3D markers (:mod:`kinect_eval.reference`);
+2. the camera-to-mocap time offset of each camera: from the manifest, else estimated by
+   cross-correlation (:mod:`kinect_eval.timealign`);
+3. every raw camera evaluated against the reference resampled onto its time stamps;
+4. per sensor model, the fused cameras (protocol ``[fusion].placements_deg``, the paper's side
+   cameras −80° and +80° by default) calibrated onto the first of them by weighted Procrustes
+   (:mod:`kinect_eval.calibration`), then fused by each variant (:mod:`kinect_eval.fusion`)
+   and evaluated the same way.
+
+Evaluation frame ``body`` (default, the paper's): each skeleton in its own body frame; ``world``:
+each camera registered to the mocap frame by Procrustes. The tables are then aggregated over
+all frames of all trials (:mod:`kinect_eval.evaluate`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import platform
+import shutil
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from kinect_eval import __version__
+from kinect_eval.errors import KinectEvalError, OutputError, ValidationFailed
+from kinect_eval.evaluate import (
+    improvement_pct,
+    joint_errors_m,
+    segment_errors_m,
+    summarise_columns,
+    total_row,
+)
+from kinect_eval.joints import RETAINED_JOINTS, SEGMENTS
+from kinect_eval.recordings import JointCentres, SkeletonRecording
+
+#: progress callback: (stage, done, total)
+Progress = Callable[[str, int, int], None]
+
+SEGMENT_NAMES: tuple[str, ...] = tuple(SEGMENTS)
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """What ``kinect-eval run`` can be asked.
+
+    frame : ``"body"`` (paper §2.4) or ``"world"`` (cameras registered to the mocap frame).
+    jobs : trials evaluated in parallel processes.
+    variants : fusion variants to run; None = :data:`kinect_eval.fusion.DEFAULT_VARIANTS`.
+    placements_deg : placements of the cameras fused per sensor model; None = the protocol's
+        ``[fusion].placements_deg`` (the paper's −80° and +80°).
+    hip_method : ``"bell"`` (the paper's) or ``"harrington"``.
+    """
+
+    frame: str = "body"
+    jobs: int = 1
+    variants: tuple[str, ...] | None = None
+    placements_deg: tuple[float, ...] | None = None
+    hip_method: str = "bell"
+
+
+@dataclass
+class CameraEval:
+    """One raw camera in one trial: per-frame errors (metres)."""
+
+    sensor_id: str
+    sensor_model: str
+    placement_deg: float
+    joint_err_m: np.ndarray  # (N, 15)
+    seg_len_m: np.ndarray  # (N, 14)
+    seg_err_m: np.ndarray  # (N, 14)
+    offset_s: float
+    offset_source: str
+    offset_quality: float
+    offset_trusted: bool
+    n_frames: int
+
+
+@dataclass
+class FusedEval:
+    """One fusion variant over one sensor model's cameras in one trial."""
+
+    sensor_model: str
+    variant: str
+    sensors: tuple[str, ...]
+    joint_err_m: np.ndarray
+    seg_len_m: np.ndarray
+    seg_err_m: np.ndarray
+    time_s: np.ndarray
+    names: tuple[str, ...]
+    positions_mocap_m: np.ndarray  # (N, J, 3) fused joint centres in the mocap frame
+    n_gated: int
+
+
+@dataclass
+class TrialResult:
+    trial_id: str
+    task: str
+    n_mocap_frames: int
+    reference_notes: tuple[str, ...]
+    cameras: list[CameraEval]
+    fused: list[FusedEval]
+    calibration: dict[str, dict[str, Any]]
+    timings_s: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass
+class RunResult:
+    """Tables (pandas) and the per-trial results of a run."""
+
+    table2: pd.DataFrame
+    table3: pd.DataFrame
+    improvements: pd.DataFrame
+    table2_by_trial: pd.DataFrame
+    table3_by_trial: pd.DataFrame
+    lengths: pd.DataFrame
+    trials: list[TrialResult]
+    summary: dict[str, Any]
+    parameters: dict[str, Any]
+    out_dir: Path | None = None
+
+
+# --------------------------------------------------------------------------- loading
+
+
+@dataclass(frozen=True)
+class _Context:
+    """What every trial needs, picklable for worker processes."""
+
+    session_dir: str
+    options: RunOptions
+    fusion_mapping: dict[str, Any]
+
+
+def _load_session(session_dir: str | Path) -> Any:
+    from kinect_eval.io.session import load_session
+
+    return load_session(session_dir)
+
+
+def check_session(session_dir: str | Path) -> Any:
+    """Load and validate a session; raise :class:`ValidationFailed` listing every problem."""
+    from kinect_eval.validate import validate_session
+
+    session = _load_session(session_dir)
+    report = validate_session(session)
+    problems = list(getattr(report, "problems", []))
+    if problems:
+        raise ValidationFailed(problems)
+    return session
+
+
+def _protocol_fusion_mapping(session: Any) -> dict[str, Any]:
+    from kinect_eval.io.resources import read_toml
+
+    protocol = read_toml(session.protocol_path)
+    fusion = protocol.get("fusion", {})
+    return dict(fusion) if isinstance(fusion, dict) else {}
+
+
+def _fusion_config(mapping: dict[str, Any]) -> Any:
+    from kinect_eval.fusion import FusionConfig
+
+    return FusionConfig.from_mapping(mapping)
+
+
+def _placements(ctx: _Context, config: Any) -> tuple[float, ...]:
+    if ctx.options.placements_deg is not None:
+        return tuple(float(p) for p in ctx.options.placements_deg)
+    return tuple(float(p) for p in config.placements_deg)
+
+
+def _variants(ctx: _Context) -> tuple[str, ...]:
+    from kinect_eval.fusion import DEFAULT_VARIANTS
+
+    return tuple(ctx.options.variants) if ctx.options.variants else tuple(DEFAULT_VARIANTS)
+
+
+# --------------------------------------------------------------------------- one trial
+
+
+def _camera_positions(rec: SkeletonRecording, names: Sequence[str]) -> np.ndarray:
+    return rec.canonical(list(names))
+
+
+def _apply(rotation: np.ndarray, translation_m: np.ndarray, p: np.ndarray) -> np.ndarray:
+    return np.einsum("ij,nkj->nki", rotation, p) + translation_m
+
+
+def evaluate_trial(ctx: _Context, trial_index: int) -> TrialResult:
+    """Evaluate one trial of the session: raw cameras, then each fusion variant."""
+    from kinect_eval.calibration import calibrate_skeletons, register_to_reference
+    from kinect_eval.fusion import fuse, load_model, make_stream
+    from kinect_eval.io.c3d import load_c3d
+    from kinect_eval.io.detect import load_skeleton
+    from kinect_eval.io.markersets import load_marker_set
+    from kinect_eval.reference import reference_joint_centres
+    from kinect_eval.timealign import estimate_offset_between, resample
+
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    session = _load_session(ctx.session_dir)
+    trial = session.trials[trial_index]
+    opts = ctx.options
+    config = _fusion_config(ctx.fusion_mapping)
+
+    markers = load_c3d(trial.c3d, subject=session.subject)
+    marker_set = load_marker_set(session.marker_set)
+    ref = reference_joint_centres(
+        markers, marker_set, hip_method=opts.hip_method, measurements=session.measurements
+    )
+    timings["reference"] = time.perf_counter() - t0
+
+    t1 = time.perf_counter()
+    recs: dict[str, SkeletonRecording] = {}
+    offsets: dict[str, tuple[float, str, float, bool]] = {}
+    for s in session.sensors:
+        rec = load_skeleton(
+            trial.recordings[s.id], sensor_model=s.model, sdk_version=s.sdk_version,
+            units=s.units,
+        )
+        recs[s.id] = rec
+        if s.id in trial.time_offsets_s:
+            offsets[s.id] = (float(trial.time_offsets_s[s.id]), "manifest", float("nan"), True)
+        else:
+            est = estimate_offset_between(ref, rec)
+            offsets[s.id] = (float(est.offset_s), "estimated", float(est.quality),
+                             bool(est.trustworthy))
+    timings["time_alignment"] = time.perf_counter() - t1
+
+    # Registration of every camera to the mocap frame: used for --frame world and to write
+    # the fused joint centres beside the markers.
+    t2 = time.perf_counter()
+    to_mocap: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    calibration: dict[str, dict[str, Any]] = {}
+    for sid, rec in recs.items():
+        reg = register_to_reference(rec, ref, time_offset_s=offsets[sid][0])
+        to_mocap[sid] = (np.asarray(reg.rotation), np.asarray(reg.translation_m))
+        calibration[sid] = {"to_mocap_residual_mm": float(reg.residual_mm),
+                            "to_mocap_frames_used": int(reg.frames_used)}
+    timings["registration"] = time.perf_counter() - t2
+
+    # Raw cameras.
+    t3 = time.perf_counter()
+    cams: list[CameraEval] = []
+    sensors_by_id = {s.id: s for s in session.sensors}
+    for sid, rec in recs.items():
+        spec = sensors_by_id[sid]
+        off = offsets[sid]
+        ref_at = resample(ref, rec.time_s - off[0])
+        names = list(ref.names)
+        est = _camera_positions(rec, names)
+        if opts.frame == "world":
+            rot, tr = to_mocap[sid]
+            est = _apply(rot, tr, est)
+        err = joint_errors_m(est, names, ref_at.positions_m, ref_at.names, frame=opts.frame)
+        lengths, seg_err = segment_errors_m(est, names, ref_at.positions_m, ref_at.names)
+        cams.append(CameraEval(
+            sensor_id=sid, sensor_model=spec.model, placement_deg=float(spec.placement_deg),
+            joint_err_m=err, seg_len_m=lengths, seg_err_m=seg_err, offset_s=off[0],
+            offset_source=off[1], offset_quality=off[2], offset_trusted=off[3],
+            n_frames=rec.n_frames,
+        ))
+    timings["raw"] = time.perf_counter() - t3
+
+    # Fusion per sensor model.
+    t4 = time.perf_counter()
+    model = load_model()
+    placements = _placements(ctx, config)
+    fused: list[FusedEval] = []
+    for sensor_model in ("kinect2", "azure_kinect"):
+        chosen = [s for s in session.sensors if s.model == sensor_model
+                  and any(math.isclose(float(s.placement_deg), p) for p in placements)]
+        chosen.sort(key=lambda s: placements.index(
+            next(p for p in placements if math.isclose(float(s.placement_deg), p))))
+        if len(chosen) < 1:
+            continue
+        anchor = chosen[0]
+        streams = [make_stream(recs[anchor.id], sensor_id=anchor.id,
+                               time_offset_s=offsets[anchor.id][0])]
+        calibration[anchor.id]["fusion_anchor"] = True
+        for other in chosen[1:]:
+            cal = calibrate_skeletons(
+                recs[anchor.id], recs[other.id],
+                time_offset_b_s=offsets[other.id][0] - offsets[anchor.id][0],
+            )
+            calibration[other.id].update({
+                "to_anchor": anchor.id, "residual_mm": float(cal.residual_mm),
+                "frames_used": int(cal.frames_used), "converged": bool(cal.converged),
+            })
+            streams.append(make_stream(
+                recs[other.id], sensor_id=other.id, rotation=np.asarray(cal.rotation),
+                translation_m=np.asarray(cal.translation_m), time_offset_s=offsets[other.id][0],
+            ))
+        rot_a, tr_a = to_mocap[anchor.id]
+        for variant in _variants(ctx):
+            res = fuse(streams, model, variant=variant, config=config)
+            names = list(res.names)
+            ref_at = resample(ref, res.time_s)
+            pos = np.asarray(res.positions_m)
+            pos_mocap = _apply(rot_a, tr_a, pos)
+            est = pos_mocap if opts.frame == "world" else pos
+            err = joint_errors_m(est, names, ref_at.positions_m, ref_at.names, frame=opts.frame)
+            lengths, seg_err = segment_errors_m(pos, names, ref_at.positions_m, ref_at.names)
+            fused.append(FusedEval(
+                sensor_model=sensor_model, variant=str(variant),
+                sensors=tuple(s.id for s in chosen), joint_err_m=err, seg_len_m=lengths,
+                seg_err_m=seg_err, time_s=np.asarray(res.time_s), names=tuple(names),
+                positions_mocap_m=pos_mocap, n_gated=int(getattr(res, "n_gated", 0)),
+            ))
+    timings["fusion"] = time.perf_counter() - t4
+    return TrialResult(
+        trial_id=trial.id, task=trial.task, n_mocap_frames=markers.n_frames,
+        reference_notes=tuple(ref.notes), cameras=cams, fused=fused,
+        calibration=calibration, timings_s=timings,
+    )
+
+
+# --------------------------------------------------------------------------- tables
+
+
+def _rows(
+    base: dict[str, Any], values_m: np.ndarray, labels: Sequence[str], key: str,
+    extra_sd_m: np.ndarray | None = None,
+) -> list[dict[str, Any]]:
+    mean, sd, n = summarise_columns(values_m * 1000.0)
+    rows = []
+    for k, lab in enumerate(labels):
+        row = {**base, key: lab, "mean_mm": mean[k], "sd_mm": sd[k], "n_frames": int(n[k])}
+        if extra_sd_m is not None:
+            row["length_sd_mm"] = extra_sd_m[k] * 1000.0
+        rows.append(row)
+    tm, ts = total_row(mean, sd)
+    total = {**base, key: "total", "mean_mm": tm, "sd_mm": ts,
+             "n_frames": int(values_m.shape[0])}
+    if extra_sd_m is not None:
+        total["length_sd_mm"] = float(np.nanmean(extra_sd_m)) * 1000.0
+    rows.append(total)
+    return rows
+
+
+def _length_sd(lengths_m: np.ndarray) -> np.ndarray:
+    return summarise_columns(lengths_m)[1]
+
+
+def _raw_base(sensor_model: str, placement: float) -> dict[str, Any]:
+    return {"sensor_model": sensor_model, "source": "raw", "placement_deg": placement,
+            "variant": ""}
+
+
+def _fused_base(sensor_model: str, variant: str) -> dict[str, Any]:
+    return {"sensor_model": sensor_model, "source": "fusion", "placement_deg": np.nan,
+            "variant": variant}
+
+
+def _groups(trials: Sequence[TrialResult]) -> tuple[dict[tuple[str, float], list[CameraEval]],
+                                                    dict[tuple[str, str], list[FusedEval]]]:
+    raw: dict[tuple[str, float], list[CameraEval]] = {}
+    fus: dict[tuple[str, str], list[FusedEval]] = {}
+    for t in trials:
+        for c in t.cameras:
+            raw.setdefault((c.sensor_model, c.placement_deg), []).append(c)
+        for f in t.fused:
+            fus.setdefault((f.sensor_model, f.variant), []).append(f)
+    return raw, fus
+
+
+def _order_key(sensor_model: str) -> int:
+    return 0 if sensor_model == "kinect2" else 1
+
+
+def build_tables(trials: Sequence[TrialResult]) -> dict[str, pd.DataFrame]:
+    """Tables 2 and 3, improvements and the per-trial breakdowns from trial results."""
+    raw, fus = _groups(trials)
+    t2: list[dict[str, Any]] = []
+    t3: list[dict[str, Any]] = []
+    for (model, placement), cams in sorted(raw.items(), key=lambda kv: (_order_key(kv[0][0]),
+                                                                        kv[0][1])):
+        err = np.concatenate([c.joint_err_m for c in cams])
+        t2 += _rows(_raw_base(model, placement), err, RETAINED_JOINTS, "joint")
+        seg = np.concatenate([c.seg_err_m for c in cams])
+        lengths = np.concatenate([c.seg_len_m for c in cams])
+        t3 += _rows(_raw_base(model, placement), seg, SEGMENT_NAMES, "segment",
+                    _length_sd(lengths))
+    # Paper Table 3 pools raw data "independently of the placement".
+    for model in sorted({m for m, _ in raw}, key=_order_key):
+        cams = [c for (m, _), cs in raw.items() if m == model for c in cs]
+        seg = np.concatenate([c.seg_err_m for c in cams])
+        lengths = np.concatenate([c.seg_len_m for c in cams])
+        base = {**_raw_base(model, np.nan), "variant": "all"}
+        t3 += _rows(base, seg, SEGMENT_NAMES, "segment", _length_sd(lengths))
+    for (model, variant), fs in sorted(fus.items(), key=lambda kv: _order_key(kv[0][0])):
+        err = np.concatenate([f.joint_err_m for f in fs])
+        t2 += _rows(_fused_base(model, variant), err, RETAINED_JOINTS, "joint")
+        seg = np.concatenate([f.seg_err_m for f in fs])
+        lengths = np.concatenate([f.seg_len_m for f in fs])
+        t3 += _rows(_fused_base(model, variant), seg, SEGMENT_NAMES, "segment",
+                    _length_sd(lengths))
+    table2 = pd.DataFrame(t2)
+    table3 = pd.DataFrame(t3)
+
+    imp: list[dict[str, Any]] = []
+    totals = table2[table2["joint"] == "total"]
+    for _, f in totals[totals["source"] == "fusion"].iterrows():
+        raws = totals[(totals["source"] == "raw") & (totals["sensor_model"] == f["sensor_model"])]
+        for _, r in raws.iterrows():
+            imp.append({
+                "sensor_model": f["sensor_model"], "variant": f["variant"],
+                "placement_deg": r["placement_deg"], "raw_total_mm": r["mean_mm"],
+                "fused_total_mm": f["mean_mm"],
+                "improvement_pct": improvement_pct(r["mean_mm"], f["mean_mm"]),
+            })
+    improvements = pd.DataFrame(imp, columns=["sensor_model", "variant", "placement_deg",
+                                              "raw_total_mm", "fused_total_mm",
+                                              "improvement_pct"])
+
+    by2: list[dict[str, Any]] = []
+    by3: list[dict[str, Any]] = []
+    for t in trials:
+        tb = {"trial": t.trial_id, "task": t.task}
+        for c in t.cameras:
+            by2 += _rows({**tb, **_raw_base(c.sensor_model, c.placement_deg)}, c.joint_err_m,
+                         RETAINED_JOINTS, "joint")
+            by3 += _rows({**tb, **_raw_base(c.sensor_model, c.placement_deg)}, c.seg_err_m,
+                         SEGMENT_NAMES, "segment", _length_sd(c.seg_len_m))
+        for f in t.fused:
+            by2 += _rows({**tb, **_fused_base(f.sensor_model, f.variant)}, f.joint_err_m,
+                         RETAINED_JOINTS, "joint")
+            by3 += _rows({**tb, **_fused_base(f.sensor_model, f.variant)}, f.seg_err_m,
+                         SEGMENT_NAMES, "segment", _length_sd(f.seg_len_m))
+
+    lengths_rows: list[pd.DataFrame] = []
+    for (model, _), cams in raw.items():
+        for c in cams:
+            lengths_rows.append(_long_lengths(model, "raw", c.seg_len_m))
+    for (model, variant), fs in fus.items():
+        for f in fs:
+            lengths_rows.append(_long_lengths(model, variant, f.seg_len_m))
+    lengths = (pd.concat(lengths_rows, ignore_index=True) if lengths_rows else
+               pd.DataFrame(columns=["sensor_model", "series", "segment", "length_m"]))
+    return {"table2": table2, "table3": table3, "improvements": improvements,
+            "table2_by_trial": pd.DataFrame(by2), "table3_by_trial": pd.DataFrame(by3),
+            "lengths": lengths}
+
+
+def _long_lengths(model: str, series: str, lengths_m: np.ndarray) -> pd.DataFrame:
+    n = lengths_m.shape[0]
+    return pd.DataFrame({
+        "sensor_model": model, "series": series,
+        "segment": np.tile(np.array(SEGMENT_NAMES, dtype=object), n),
+        "length_m": lengths_m.reshape(-1),
+    }).dropna(subset=["length_m"])
+
+
+def by_task(table_by_trial: pd.DataFrame, key: str) -> pd.DataFrame:
+    """Per-task breakdown: the per-trial cells averaged over the trials of each task,
+    weighted by their frame counts."""
+    if table_by_trial.empty:
+        return table_by_trial
+    cols = ["task", "sensor_model", "source", "placement_deg", "variant", key]
+    df = table_by_trial.copy()
+    df["placement_deg"] = df["placement_deg"].fillna(-999.0)
+    df["_w"] = df["n_frames"].clip(lower=0)
+    df["_wm"] = df["mean_mm"] * df["_w"]
+    # pooled variance from per-trial mean and sd
+    df["_ws"] = (df["sd_mm"] ** 2 + df["mean_mm"] ** 2) * df["_w"]
+    g = df.groupby(cols, sort=False, dropna=False)[["_w", "_wm", "_ws"]].sum().reset_index()
+    with np.errstate(invalid="ignore", divide="ignore"):
+        g["mean_mm"] = g["_wm"] / g["_w"]
+        g["sd_mm"] = np.sqrt(np.maximum(g["_ws"] / g["_w"] - g["mean_mm"] ** 2, 0.0))
+    g["n_frames"] = g["_w"].astype(int)
+    g["placement_deg"] = g["placement_deg"].replace(-999.0, np.nan)
+    return g[cols + ["mean_mm", "sd_mm", "n_frames"]]
+
+
+# --------------------------------------------------------------------------- run
+
+
+def _versions() -> dict[str, str]:
+    out = {"kinect_eval": __version__, "python": platform.python_version()}
+    for dist in ("numpy", "scipy", "pandas", "click", "matplotlib", "ezc3d", "pin"):
+        try:
+            out[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            out[dist] = "not installed"
+    return out
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with path.open("rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _input_files(session: Any) -> list[Path]:
+    files = [Path(session.manifest_path), Path(session.protocol_path)]
+    for t in session.trials:
+        files.append(Path(t.c3d))
+        files += [Path(p) for p in t.recordings.values()]
+    return files
+
+
+def _check_out_dir(out_dir: Path, session_dir: Path, force: bool) -> None:
+    out = out_dir.resolve()
+    sess = session_dir.resolve()
+    if out == sess or sess in out.parents or out in sess.parents:
+        raise OutputError(f"{out_dir}: the output folder must not contain or be inside the "
+                          f"session folder {session_dir} (inputs are never touched)")
+    if out.exists():
+        if not out.is_dir():
+            raise OutputError(f"{out_dir}: exists and is not a folder")
+        if any(out.iterdir()) and not force:
+            raise OutputError(f"{out_dir}: folder exists and is not empty (use --force to "
+                              "replace its contents)")
+
+
+def run_session(
+    session_dir: str | Path,
+    out_dir: str | Path | None = None,
+    options: RunOptions | None = None,
+    *,
+    force: bool = False,
+    progress: Progress | None = None,
+) -> RunResult:
+    """Validate, evaluate and fuse a session; write the results to ``out_dir`` when given.
+
+    Any bad input stops the run with the validate command's messages before long work starts.
+    Outputs are staged in a temporary folder and moved into ``out_dir`` only when complete.
+    """
+    opts = options or RunOptions()
+    if opts.frame not in ("body", "world"):
+        raise KinectEvalError(f"--frame must be 'body' or 'world', not {opts.frame!r}")
+    if opts.jobs < 1:
+        raise KinectEvalError(f"--jobs must be at least 1, not {opts.jobs}")
+    session_dir = Path(session_dir)
+    if out_dir is not None:
+        _check_out_dir(Path(out_dir), session_dir, force)
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    session = check_session(session_dir)
+    mapping = _protocol_fusion_mapping(session)
+    config = _fusion_config(mapping)  # bad [fusion] keys fail here, before long work
+    ctx = _Context(session_dir=str(session_dir), options=opts, fusion_mapping=mapping)
+    variants = _variants(ctx)
+    from kinect_eval.fusion import parse_variant
+
+    for v in variants:
+        parse_variant(v)
+    timings["validate"] = time.perf_counter() - t0
+
+    t1 = time.perf_counter()
+    n = len(session.trials)
+    trials: list[TrialResult] = []
+    if progress:
+        progress("trials", 0, n)
+    if opts.jobs == 1 or n == 1:
+        for i in range(n):
+            trials.append(evaluate_trial(ctx, i))
+            if progress:
+                progress("trials", i + 1, n)
+    else:
+        with ProcessPoolExecutor(max_workers=min(opts.jobs, n)) as pool:
+            for i, res in enumerate(pool.map(evaluate_trial, [ctx] * n, range(n))):
+                trials.append(res)
+                if progress:
+                    progress("trials", i + 1, n)
+    timings["trials"] = time.perf_counter() - t1
+
+    tables = build_tables(trials)
+    summary = _summary(session, trials, opts, variants)
+    parameters = {
+        "options": {**asdict(opts), "variants": list(variants)},
+        "fusion": _jsonable(asdict(config)) if hasattr(config, "__dataclass_fields__")
+        else _jsonable(mapping),
+        "protocol": str(session.protocol_path),
+        "marker_set": str(session.marker_set),
+        "subject": session.subject,
+    }
+    result = RunResult(
+        table2=tables["table2"], table3=tables["table3"], improvements=tables["improvements"],
+        table2_by_trial=tables["table2_by_trial"], table3_by_trial=tables["table3_by_trial"],
+        lengths=tables["lengths"], trials=trials, summary=summary, parameters=parameters,
+    )
+    if out_dir is not None:
+        t2 = time.perf_counter()
+        if progress:
+            progress("report", 0, 1)
+        timings["evaluate_and_fuse_wall"] = timings["trials"]
+        _write_outputs(result, session, Path(out_dir), timings, force=force)
+        timings["report"] = time.perf_counter() - t2
+        if progress:
+            progress("report", 1, 1)
+        result.out_dir = Path(out_dir)
+    return result
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _jsonable(obj.tolist())
+    if isinstance(obj, (np.floating, float)):
+        return None if not math.isfinite(float(obj)) else float(obj)
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def _summary(session: Any, trials: Sequence[TrialResult], opts: RunOptions,
+             variants: Sequence[str]) -> dict[str, Any]:
+    sensors = [{"id": s.id, "model": s.model, "placement_deg": s.placement_deg,
+                "sdk_version": s.sdk_version} for s in session.sensors]
+    per_trial = []
+    for t in trials:
+        per_trial.append({
+            "trial": t.trial_id, "task": t.task, "mocap_frames": t.n_mocap_frames,
+            "camera_frames": {c.sensor_id: c.n_frames for c in t.cameras},
+            "time_offsets_s": {c.sensor_id: {"offset_s": c.offset_s, "source": c.offset_source,
+                                             "quality": c.offset_quality,
+                                             "trusted": c.offset_trusted} for c in t.cameras},
+            "calibration": t.calibration,
+            "gated_joints": {f"{f.sensor_model}/{f.variant}": f.n_gated for f in t.fused},
+            "reference_notes": list(t.reference_notes),
+        })
+    return _jsonable({
+        "session": session.name, "trials": len(trials),
+        "mocap_frames": int(sum(t.n_mocap_frames for t in trials)),
+        "sensors": sensors, "frame": opts.frame, "variants": list(variants),
+        "per_trial": per_trial,
+    })
+
+
+def _write_outputs(result: RunResult, session: Any, out_dir: Path, timings: dict[str, float],
+                   *, force: bool) -> None:
+    from kinect_eval import report
+    from kinect_eval.io.c3d import write_c3d
+    from kinect_eval.io.tables import write_joint_centres_csv
+
+    parent = out_dir.resolve().parent
+    parent.mkdir(parents=True, exist_ok=True)
+    stage = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=parent))
+    try:
+        result.table2.to_csv(stage / "table2_joint_errors.csv", index=False,
+                             float_format="%.3f")
+        result.table3.to_csv(stage / "table3_segment_lengths.csv", index=False,
+                             float_format="%.3f")
+        result.improvements.to_csv(stage / "improvements.csv", index=False,
+                                   float_format="%.3f")
+        result.table2_by_trial.to_csv(stage / "table2_by_trial.csv", index=False,
+                                      float_format="%.3f")
+        result.table3_by_trial.to_csv(stage / "table3_by_trial.csv", index=False,
+                                      float_format="%.3f")
+        by_task(result.table2_by_trial, "joint").to_csv(stage / "table2_by_task.csv",
+                                                         index=False, float_format="%.3f")
+        by_task(result.table3_by_trial, "segment").to_csv(stage / "table3_by_task.csv",
+                                                           index=False, float_format="%.3f")
+        fused_dir = stage / "fused"
+        for t in result.trials:
+            for f in t.fused:
+                stem = f"{t.trial_id}_{f.sensor_model}_{f.variant}"
+                centres = JointCentres(names=f.names, time_s=f.time_s,
+                                       positions_m=f.positions_mocap_m, frame="mocap",
+                                       source=f"fusion {f.variant}")
+                write_joint_centres_csv(fused_dir / f"{stem}.csv", centres)
+                _write_fused_c3d(write_c3d, fused_dir / f"{stem}.c3d", f)
+        figs = []
+        report.figure4_segment_lengths(result.lengths, stage / "figure4_segment_lengths.pdf",
+                                       stage / "figure4_segment_lengths.png")
+        figs.append(stage / "figure4_segment_lengths.png")
+        report.joint_error_bars(result.table2, stage / "joint_errors.pdf",
+                                stage / "joint_errors.png")
+        figs.append(stage / "joint_errors.png")
+        versions = _versions()
+        report.write_report_pdf(
+            stage / "report.pdf", table2=result.table2, table3=result.table3,
+            improvements=result.improvements, figure_pngs=figs, summary=result.summary,
+            parameters=result.parameters, versions=versions,
+        )
+        run = {
+            "kinect_eval_version": __version__,
+            "session_dir": str(Path(session.root).resolve()),
+            "parameters": result.parameters,
+            "inputs": {str(p): _sha256(p) for p in _input_files(session)},
+            "versions": versions,
+            "timings_s": _jsonable({**timings, "per_trial": {t.trial_id: t.timings_s
+                                                             for t in result.trials}}),
+            "summary": result.summary,
+        }
+        (stage / "run.json").write_text(json.dumps(_jsonable(run), indent=2, sort_keys=True),
+                                        encoding="utf-8")
+        if out_dir.exists():
+            if force:
+                shutil.rmtree(out_dir)
+            else:
+                out_dir.rmdir()  # empty (checked before the run)
+        os.replace(stage, out_dir)
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        raise
+
+
+def _write_fused_c3d(write_c3d: Any, path: Path, f: FusedEval) -> None:
+    """Fused joint centres as a C3D (mm, mocap frame) on a uniform grid at the fused rate."""
+    if f.time_s.size < 2:
+        return
+    dt = float(np.median(np.diff(f.time_s)))
+    rate = 1.0 / dt
+    first = int(round(f.time_s[0] * rate)) + 1
+    write_c3d(path, list(f.names), f.positions_mocap_m, rate, first_frame=max(first, 1))
