@@ -1,0 +1,374 @@
+"""A recording session as data: the parsed ``session.toml`` manifest (see ``docs/session.md``).
+
+The manifest is read and checked by :func:`kinect_eval.io.session.load_session`; everything here
+is pure (no file access): the frozen dataclasses, the manifest's vocabulary, and the helpers
+``kinect-eval init`` uses to guess trials and sensors from file names.
+
+Time offsets: ``time_offsets_s[sensor]`` is the camera clock minus the mocap clock, so a camera
+sample stamped ``t_cam`` happened at mocap time ``t_cam - offset``.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path, PurePosixPath
+
+from kinect_eval.joints import SENSOR_MODELS
+
+#: The only manifest schema this version reads.
+SCHEMA_VERSION = 1
+
+#: Sensor and trial ids: letters, digits, ``_`` and ``-``.
+ID_PATTERN = re.compile(r"^[A-Za-z0-9_-]+$")
+
+#: Units a sensor's ``units`` override may name.
+UNITS: tuple[str, ...] = ("m", "mm")
+
+#: Keys allowed in ``[subject_measurements]`` (all millimetres, Plug-in Gait style).
+MEASUREMENT_KEYS: tuple[str, ...] = (
+    "marker_diameter_mm",
+    "elbow_width_mm",
+    "wrist_width_mm",
+    "knee_width_mm",
+    "ankle_width_mm",
+    "hand_thickness_mm",
+    "shoulder_offset_mm",
+    "leg_length_mm",
+    "height_mm",
+)
+
+#: Recording formats (``kinect_eval.io.detect.detect_format``) -> sensor model.
+FORMAT_MODEL: dict[str, str] = {
+    "kinect2_csv": "kinect2",
+    "azure_csv": "azure_kinect",
+    "azure_json": "azure_kinect",
+}
+
+__all__ = [
+    "FORMAT_MODEL",
+    "ID_PATTERN",
+    "MEASUREMENT_KEYS",
+    "SCHEMA_VERSION",
+    "SENSOR_MODELS",
+    "UNITS",
+    "ProposedSensor",
+    "ProposedSession",
+    "ProposedTrial",
+    "SensorSpec",
+    "Session",
+    "TrialSpec",
+    "guess_placement_deg",
+    "is_valid_id",
+    "propose_session",
+    "sanitize_id",
+    "split_tokens",
+]
+
+
+@dataclass(frozen=True)
+class SensorSpec:
+    """One depth camera of the session.
+
+    ``model`` is ``"kinect2"`` or ``"azure_kinect"``; ``placement_deg`` the camera's angle around
+    the subject in degrees (0 in front, negative towards the subject's left); ``sdk_version`` and
+    ``units`` (``"m"``/``"mm"``) are None when the manifest leaves them to the file.
+    """
+
+    id: str
+    model: str
+    sdk_version: str | None
+    placement_deg: float
+    units: str | None = None
+
+
+@dataclass(frozen=True)
+class TrialSpec:
+    """One trial: its C3D and one skeleton recording per sensor id (absolute paths).
+
+    ``time_offsets_s`` holds only the offsets the manifest states (camera minus mocap clock, s).
+    """
+
+    id: str
+    task: str
+    c3d: Path
+    recordings: dict[str, Path]
+    time_offsets_s: dict[str, float] = field(default_factory=dict)
+
+    def time_offset(self, sensor_id: str) -> float | None:
+        """The stated offset of ``sensor_id`` (s), or None when the manifest gives none."""
+        return self.time_offsets_s.get(sensor_id)
+
+
+@dataclass(frozen=True)
+class Session:
+    """A parsed, schema-checked session manifest; every path is absolute.
+
+    ``root`` is the session folder, ``manifest_path`` its ``session.toml``; ``protocol_path`` the
+    resolved protocol file; ``marker_set`` a shipped marker-set name or an absolute path to one;
+    ``measurements`` the ``[subject_measurements]`` table (millimetres).
+    """
+
+    root: Path
+    manifest_path: Path
+    name: str
+    protocol_path: Path
+    subject: str | None
+    marker_set: str
+    measurements: dict[str, float]
+    sensors: tuple[SensorSpec, ...]
+    trials: tuple[TrialSpec, ...]
+
+    @property
+    def sensor_ids(self) -> tuple[str, ...]:
+        return tuple(s.id for s in self.sensors)
+
+    @property
+    def trial_ids(self) -> tuple[str, ...]:
+        return tuple(t.id for t in self.trials)
+
+    def sensor(self, sensor_id: str) -> SensorSpec:
+        """The sensor ``sensor_id``; KeyError when the session has none of that id."""
+        for s in self.sensors:
+            if s.id == sensor_id:
+                return s
+        raise KeyError(sensor_id)
+
+    def trial(self, trial_id: str) -> TrialSpec:
+        """The trial ``trial_id``; KeyError when the session has none of that id."""
+        for t in self.trials:
+            if t.id == trial_id:
+                return t
+        raise KeyError(trial_id)
+
+    def sensors_of_model(self, model: str) -> tuple[SensorSpec, ...]:
+        """The sensors of one model, in manifest order."""
+        return tuple(s for s in self.sensors if s.model == model)
+
+    def files(self) -> tuple[Path, ...]:
+        """Every data file the manifest names (C3D then recordings, trial by trial)."""
+        out: list[Path] = []
+        for t in self.trials:
+            out.append(t.c3d)
+            out.extend(t.recordings[s.id] for s in self.sensors if s.id in t.recordings)
+        return tuple(out)
+
+
+def is_valid_id(text: object) -> bool:
+    """True when ``text`` is a string usable as a sensor or trial id."""
+    return isinstance(text, str) and bool(ID_PATTERN.match(text))
+
+
+def sanitize_id(text: str, fallback: str = "x") -> str:
+    """``text`` made into a valid id: other characters become ``_``, ends trimmed."""
+    out = re.sub(r"[^A-Za-z0-9_-]+", "_", text).strip("_-")
+    return out or fallback
+
+
+def split_tokens(stem: str) -> list[str]:
+    """A file stem's lower-case tokens, split on ``_ - . `` and spaces (``K2_m80-Squat`` ->
+    ``["k2", "m80", "squat"]``)."""
+    return [t for t in re.split(r"[_\-. ]+", stem.lower()) if t]
+
+
+_PLACEMENT_RES = (
+    (re.compile(r"^(?:m|minus|neg|n)(\d{1,3})$"), -1.0),
+    (re.compile(r"^(?:p|plus|pos)(\d{1,3})$"), 1.0),
+)
+
+
+def guess_placement_deg(tokens: Iterable[str]) -> float | None:
+    """A placement angle spelled in name tokens (``m80`` -> -80, ``p80`` -> +80, ``0``/``front``
+    -> 0), or None when the name does not say."""
+    for tok in tokens:
+        for rx, sign in _PLACEMENT_RES:
+            m = rx.match(tok)
+            if m and float(m.group(1)) <= 180.0:
+                return sign * float(m.group(1))
+        if tok in ("0", "000", "front", "center", "centre", "middle"):
+            return 0.0
+    return None
+
+
+# --------------------------------------------------------------------------------------------
+# init's guesses: trials and sensors from relative file names (pure).
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ProposedSensor:
+    """A sensor ``init`` proposes: the folder/prefix its files share, its model guessed from the
+    file format, and a placement angle guessed from its name (None when the name says none)."""
+
+    id: str
+    model: str
+    folder: str
+    prefix: str
+    placement_deg: float | None
+
+
+@dataclass(frozen=True)
+class ProposedTrial:
+    """A trial ``init`` proposes: its C3D (relative POSIX path) and sensor id -> recording."""
+
+    id: str
+    c3d: str
+    recordings: dict[str, str]
+
+
+@dataclass(frozen=True)
+class ProposedSession:
+    """What ``init`` found: sensors, trials, and notes on files it could not place."""
+
+    sensors: tuple[ProposedSensor, ...]
+    trials: tuple[ProposedTrial, ...]
+    notes: tuple[str, ...]
+
+
+def _find_run(tokens: Sequence[str], run: Sequence[str]) -> int:
+    """Index of ``run`` as a contiguous sub-sequence of ``tokens``, or -1."""
+    n = len(run)
+    if n == 0:
+        return -1
+    for i in range(len(tokens) - n + 1):
+        if list(tokens[i : i + n]) == list(run):
+            return i
+    return -1
+
+
+def propose_session(files: Sequence[tuple[str, str]]) -> ProposedSession:
+    """Group files into trials and sensors by their names (the rule ``kinect-eval init`` uses).
+
+    ``files`` are ``(relative POSIX path, format)`` pairs, format as from ``detect_format``
+    (``"c3d"``, ``"kinect2_csv"``, ``"azure_csv"``, ``"azure_json"``).
+
+    Rule (documented in ``docs/session.md``):
+
+    1. Each C3D file is a trial. Its id is the C3D's file stem; when two C3D files share a stem
+       (``squat/mocap.c3d``, ``walk/mocap.c3d``) the id is the C3D's folder name instead.
+    2. A recording belongs to the trial whose id appears in its file stem as a run of whole
+       tokens (tokens split on ``_ - .`` and spaces, case ignored; the longest id wins). The
+       tokens left once the trial id is removed, with the file's folder, name its sensor
+       (``kinect2/k2_m80_squat.csv`` -> trial ``squat``, sensor ``k2_m80`` in ``kinect2/``).
+    3. Otherwise, a recording in the same folder as exactly one C3D belongs to that trial, and
+       its whole stem names the sensor (``squat/kinect_left.csv`` -> sensor ``kinect_left``).
+    4. Otherwise, when there is a single trial, the recording belongs to it (sensor: its stem).
+    5. Anything else is left out, with a note. One sensor = one distinct (folder, prefix); its
+       id is the prefix, or the folder name when the prefix is empty, made unique with the
+       folder name when two folders share a prefix.
+    """
+    notes: list[str] = []
+    c3ds = sorted(p for p, f in files if f == "c3d")
+    recs = sorted((p, f) for p, f in files if f in FORMAT_MODEL)
+    for p, f in files:
+        if f != "c3d" and f not in FORMAT_MODEL:
+            notes.append(f"{p}: format {f!r} is not a recording init knows; left out")
+
+    stems = [PurePosixPath(p).stem for p in c3ds]
+    trial_of_c3d: dict[str, str] = {}
+    used: set[str] = set()
+    for p, stem in zip(c3ds, stems, strict=True):
+        if stems.count(stem) > 1:
+            parent = PurePosixPath(p).parent.name
+            base = parent if parent else stem
+        else:
+            base = stem
+        tid = sanitize_id(base, "trial")
+        k = 2
+        cand = tid
+        while cand in used:
+            cand = f"{tid}_{k}"
+            k += 1
+        used.add(cand)
+        trial_of_c3d[p] = cand
+    trial_tokens = {tid: split_tokens(tid) for tid in trial_of_c3d.values()}
+    c3d_folder_trials: dict[str, list[str]] = {}
+    for p, tid in trial_of_c3d.items():
+        c3d_folder_trials.setdefault(str(PurePosixPath(p).parent), []).append(tid)
+
+    # (trial, folder, prefix, path, format)
+    assigned: list[tuple[str, str, str, str, str]] = []
+    for p, fmt in recs:
+        pp = PurePosixPath(p)
+        folder = str(pp.parent)
+        toks = split_tokens(pp.stem)
+        best: tuple[int, str, int] | None = None
+        for tid, ttoks in trial_tokens.items():
+            i = _find_run(toks, ttoks)
+            if i >= 0 and (best is None or len(ttoks) > best[0]):
+                best = (len(ttoks), tid, i)
+        if best is not None:
+            n, tid, i = best
+            prefix = "_".join(toks[:i] + toks[i + n :])
+        elif len(c3d_folder_trials.get(folder, [])) == 1:
+            tid = c3d_folder_trials[folder][0]
+            prefix = "_".join(toks)
+        elif len(trial_of_c3d) == 1:
+            tid = next(iter(trial_of_c3d.values()))
+            prefix = "_".join(toks)
+        else:
+            notes.append(f"{p}: no trial's name in the file name; left out")
+            continue
+        assigned.append((tid, folder, prefix, p, fmt))
+
+    # Sensors: one per distinct (folder, prefix).
+    keys: list[tuple[str, str]] = []
+    model_of: dict[tuple[str, str], str] = {}
+    for _tid, folder, prefix, p, fmt in assigned:
+        key = (folder, prefix)
+        if key not in model_of:
+            keys.append(key)
+            model_of[key] = FORMAT_MODEL[fmt]
+        elif model_of[key] != FORMAT_MODEL[fmt]:
+            notes.append(f"{p}: a {FORMAT_MODEL[fmt]} file among {model_of[key]} files of the "
+                         f"same sensor; check its sensor")
+    prefix_count: dict[str, int] = {}
+    for _folder, prefix in keys:
+        prefix_count[prefix] = prefix_count.get(prefix, 0) + 1
+    sensor_id: dict[tuple[str, str], str] = {}
+    taken: set[str] = set()
+    for n_sensor, (folder, prefix) in enumerate(keys, start=1):
+        folder_name = PurePosixPath(folder).name
+        if not prefix:
+            base = folder_name or f"sensor{n_sensor}"
+        elif prefix_count[prefix] > 1 and folder_name:
+            base = f"{folder_name}_{prefix}"
+        else:
+            base = prefix
+        sid = sanitize_id(base, f"sensor{n_sensor}")
+        cand, k = sid, 2
+        while cand in taken:
+            cand = f"{sid}_{k}"
+            k += 1
+        taken.add(cand)
+        sensor_id[(folder, prefix)] = cand
+    sensors = tuple(
+        ProposedSensor(
+            id=sensor_id[key],
+            model=model_of[key],
+            folder=key[0],
+            prefix=key[1],
+            placement_deg=guess_placement_deg(split_tokens(key[1] or PurePosixPath(key[0]).name)),
+        )
+        for key in keys
+    )
+
+    rec_of: dict[str, dict[str, str]] = {tid: {} for tid in trial_of_c3d.values()}
+    for tid, folder, prefix, p, _fmt in assigned:
+        sid = sensor_id[(folder, prefix)]
+        if sid in rec_of[tid]:
+            notes.append(f"{p}: trial {tid!r} already has {rec_of[tid][sid]} for sensor "
+                         f"{sid!r}; left out")
+            continue
+        rec_of[tid][sid] = p
+    trials = tuple(
+        ProposedTrial(id=tid, c3d=p, recordings=dict(rec_of[tid]))
+        for p, tid in trial_of_c3d.items()
+    )
+    for t in trials:
+        for s in sensors:
+            if s.id not in t.recordings:
+                notes.append(f"trial {t.id!r} has no recording of sensor {s.id!r}; add one "
+                             f"or remove the sensor")
+    return ProposedSession(sensors=sensors, trials=trials, notes=tuple(notes))
