@@ -253,6 +253,8 @@ def propose_session(files: Sequence[tuple[str, str]]) -> ProposedSession:
        (``kinect2/k2_m80_squat.csv`` -> trial ``squat``, sensor ``k2_m80`` in ``kinect2/``).
     3. Otherwise, a recording in the same folder as exactly one C3D belongs to that trial, and
        its whole stem names the sensor (``squat/kinect_left.csv`` -> sensor ``kinect_left``).
+       A folder named like the trial is the trial's, not the sensor's: ``squat/kinect_left.csv``
+       and ``wave/kinect_left.csv`` are one sensor.
     4. Otherwise, when there is a single trial, the recording belongs to it (sensor: its stem).
     5. Anything else is left out, with a note. One sensor = one distinct (folder, prefix); its
        id is the prefix, or the folder name when the prefix is empty, made unique with the
@@ -310,7 +312,10 @@ def propose_session(files: Sequence[tuple[str, str]]) -> ProposedSession:
         else:
             notes.append(f"{p}: no trial's name in the file name; left out")
             continue
-        assigned.append((tid, folder, prefix, p, fmt))
+        # the trial's own folder (``squat/``) is not part of the sensor's identity
+        sensor_folder = str(PurePosixPath(*[c for c in pp.parent.parts
+                                            if split_tokens(c) != trial_tokens[tid]]))
+        assigned.append((tid, sensor_folder, prefix, p, fmt))
 
     # Sensors: one per distinct (folder, prefix).
     keys: list[tuple[str, str]] = []

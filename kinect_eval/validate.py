@@ -67,12 +67,15 @@ class ValidationReport:
 
     ``recordings`` maps ``(trial id, source)`` to the loaded recording when asked for with
     ``keep_recordings=True`` (so a pipeline need not load twice), else it is empty.
+    ``warnings`` are worth a look but do not stop a run; ``notes`` are what the loaders
+    reported doing (body picked, lines dropped), each prefixed with its file.
     """
 
     session: Session
     rows: tuple[ValidationRow, ...]
     problems: tuple[str, ...]
     warnings: tuple[str, ...] = ()
+    notes: tuple[str, ...] = ()
     required_markers: tuple[str, ...] = ()
     recordings: dict[tuple[str, str], MarkerRecording | SkeletonRecording] = field(
         default_factory=dict)
@@ -142,6 +145,7 @@ def validate_session(session: Session, *, keep_recordings: bool = False) -> Vali
     fname = session.manifest_path.name
     problems: list[str] = []
     warnings: list[str] = []
+    notes: list[str] = []
     rows: list[ValidationRow] = []
     kept: dict[tuple[str, str], MarkerRecording | SkeletonRecording] = {}
 
@@ -181,8 +185,7 @@ def validate_session(session: Session, *, keep_recordings: bool = False) -> Vali
                 problems.append(
                     f"{trial.c3d}: marker(s) the marker set {session.marker_set!r} needs have "
                     f"no valid sample: {', '.join(never)}")
-            for note in markers.notes:
-                warnings.append(f"{trial.c3d}: {note}")
+            notes.extend(f"{trial.c3d}: {note}" for note in markers.notes)
             if markers.n_frames < 2:
                 problems.append(f"{trial.c3d}: only {markers.n_frames} frame(s)")
             t0, t1 = _span(markers.time_s) if markers.n_frames else (np.nan, np.nan)
@@ -218,8 +221,7 @@ def validate_session(session: Session, *, keep_recordings: bool = False) -> Vali
             if rec.sensor_model != sensor.model:
                 problems.append(f"{path}: holds a {rec.sensor_model} recording but sensor "
                                 f"{sensor.id!r} is a {sensor.model} (sensors[].model)")
-            for note in rec.notes:
-                warnings.append(f"{path}: {note}")
+            notes.extend(f"{path}: {note}" for note in rec.notes)
             n = rec.n_frames
             if n < 2:
                 problems.append(f"{path}: only {n} frame(s)")
@@ -248,7 +250,7 @@ def validate_session(session: Session, *, keep_recordings: bool = False) -> Vali
                 state_shares=shares, **base))
 
     return ValidationReport(session=session, rows=tuple(rows), problems=tuple(problems),
-                            warnings=tuple(warnings), required_markers=required,
+                            warnings=tuple(warnings), notes=tuple(notes), required_markers=required,
                             recordings=kept)
 
 

@@ -225,9 +225,11 @@ def load_session(session_dir: str | Path) -> Session:
             else:
                 measurements[k] = x
 
-    sensors = _check_sensors(ck, data)
+    sensors, ids_complete = _check_sensors(ck, data)
     sensor_ids = [s.id for s in sensors]
-    trials = _check_trials(ck, data, root, sensor_ids)
+    # a sensor whose id is itself wrong has been reported; do not repeat it in every trial
+    trials = _check_trials(ck, data, root, sensor_ids,
+                           report_unknown=ids_complete)
 
     if ck.problems:
         raise ManifestProblems(mpath, ck.problems)
@@ -286,18 +288,23 @@ def _check_id(ck: _Checker, tab: Mapping[str, Any], where: str, seen: dict[str, 
     return sid
 
 
-def _check_sensors(ck: _Checker, data: Mapping[str, Any]) -> list[SensorSpec]:
+def _check_sensors(ck: _Checker, data: Mapping[str, Any]) -> tuple[list[SensorSpec], bool]:
+    """The sensors whose id is right, and whether every sensor's id was."""
     out: list[SensorSpec] = []
     seen: dict[str, int] = {}
+    complete = True
     for i, tab in enumerate(_array_of_tables(ck, data, "sensors")):
         where = f"sensors[{i}]"
         if not isinstance(tab, dict):
             ck.add(where, f"must be a table, not {_tname(tab)}")
+            complete = False
             continue
         ck.unknown_keys(tab, _SENSOR_KEYS, where)
         sid = _check_id(ck, tab, where, seen, "sensor")
         if sid is not None:
             seen[sid] = i
+        else:
+            complete = False
         model = ck.string(tab, "model", where, required=True)
         if model is not None and model not in SENSOR_MODELS:
             ck.add(f"{where}.model", f"{model!r} is not one of {', '.join(SENSOR_MODELS)}")
@@ -318,14 +325,21 @@ def _check_sensors(ck: _Checker, data: Mapping[str, Any]) -> list[SensorSpec]:
             # keep the id known so the trials' checks do not repeat the sensor's problem
             out.append(SensorSpec(id=sid, model=model or "", sdk_version=sdk,
                                   placement_deg=placement or 0.0, units=units))
-    return out
+    return out, complete
 
 
 def _check_trials(ck: _Checker, data: Mapping[str, Any], root: Path,
-                  sensor_ids: Sequence[str]) -> list[TrialSpec]:
+                  sensor_ids: Sequence[str], report_unknown: bool) -> list[TrialSpec]:
     out: list[TrialSpec] = []
     seen: dict[str, int] = {}
     known_sensors = ", ".join(sensor_ids) if sensor_ids else "none"
+
+    def unknown_sensor(key: str, sid: str) -> None:
+        if not report_unknown:
+            return
+        hint = difflib.get_close_matches(sid, sensor_ids, n=1)
+        did = f"; did you mean {hint[0]!r}?" if hint else ""
+        ck.add(key, f"{sid!r} is not a sensor id (sensors: {known_sensors}){did}")
     for i, tab in enumerate(_array_of_tables(ck, data, "trials")):
         where = f"trials[{i}]"
         if not isinstance(tab, dict):
@@ -344,8 +358,7 @@ def _check_trials(ck: _Checker, data: Mapping[str, Any], root: Path,
             rwhere = f"{where}.recordings"
             for sid, rel in recs.items():
                 if sid not in sensor_ids:
-                    ck.add(f"{rwhere}.{sid}", f"{sid!r} is not a sensor id (sensors: "
-                                              f"{known_sensors})")
+                    unknown_sensor(f"{rwhere}.{sid}", sid)
                     continue
                 if not isinstance(rel, str) or not rel.strip():
                     ck.add(f"{rwhere}.{sid}", f"must be a path string, not {_tname(rel)}")
@@ -361,8 +374,7 @@ def _check_trials(ck: _Checker, data: Mapping[str, Any], root: Path,
             owhere = f"{where}.time_offsets_s"
             for sid, val in offs.items():
                 if sid not in sensor_ids:
-                    ck.add(f"{owhere}.{sid}", f"{sid!r} is not a sensor id (sensors: "
-                                              f"{known_sensors})")
+                    unknown_sensor(f"{owhere}.{sid}", sid)
                     continue
                 x = ck.number_value(val, f"{owhere}.{sid}")
                 if x is not None:
