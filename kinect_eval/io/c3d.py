@@ -1,0 +1,421 @@
+"""C3D motion-capture files (through ezc3d): markers of one subject, in metres.
+
+Reading (:func:`load_c3d`)
+--------------------------
+* Units from ``POINT:UNITS`` (``mm``, ``cm`` or ``m``), converted to metres; a ``units``
+  argument overrides the file. A file without ``POINT:UNITS`` is read as millimetres (noted).
+* Labels ``LABELS``, ``LABELS2``, ``LABELS3`` ... are concatenated (files with > 255 points).
+* Subject prefixes (``Derrick:LASI``) are stripped. With several subjects, ``subject=`` picks
+  one; without it the file is ambiguous and :class:`InputFileError` lists the subjects.
+* Only markers are kept: points listed in the ``POINT`` groups ``ANGLES``, ``FORCES``,
+  ``MOMENTS``, ``POWERS``, ``SCALARS``, ``REACTIONS``, ``MODELED_MARKERS`` (and any group
+  named by ``POINT:TYPE_GROUPS``) are model outputs, and so are, by name, unlabeled points
+  (``*115``), Plug-in Gait virtual segment points (``PELO``, ``LFEA``, ``HEDP`` ...), names
+  ending in ``Angle(s)``, ``Force``, ``GRF``, ``Moment``, ``Power`` and ``CentreOfMass...``.
+* Invalid samples (negative residual, non-finite, or exactly ``(0, 0, 0)``) are NaN with
+  ``valid == False``.
+* Duplicate labels (after prefix stripping): the first is kept, the others dropped (noted).
+* Time: ``time_s = (first_frame - 1 + arange(N)) / rate_hz`` where ``first_frame`` is the
+  header's 1-based first frame number as written by the capture system (so a file whose
+  first frame is 1 starts at 0 s). ezc3d itself reports this number 0-based (one less).
+* A file that cannot be read (not a C3D, truncated, corrupt) raises :class:`InputFileError`.
+
+Writing (:func:`write_c3d`) uses ezc3d: floating-point C3D, ``POINT:UNITS`` ``mm`` (default)
+or ``m``, NaN samples written as ``(0, 0, 0)`` with residual -1 (invalid), written atomically.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import struct
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from kinect_eval.errors import InputFileError
+from kinect_eval.io.atomic import atomic_path
+from kinect_eval.recordings import MarkerRecording
+
+UNIT_SCALE_TO_M: dict[str, float] = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}
+
+#: ``POINT`` parameters that list points which are model outputs, not markers.
+MODEL_OUTPUT_GROUPS: tuple[str, ...] = (
+    "ANGLES", "FORCES", "MOMENTS", "POWERS", "SCALARS", "REACTIONS", "MODELED_MARKERS",
+)
+
+_UNLABELED = re.compile(r"^\*\d+$|^$")
+# Plug-in Gait virtual segment points: segment code + Origin/Anterior/Lateral/Proximal.
+_VIRTUAL = re.compile(r"^(PEL|HED|TRX|[LR](FE|TI|FO|TO|CL|HU|RA|HN))[OALP]$")
+_MODEL_SUFFIX = re.compile(r"(Angles?|Forces?|GRF|Moments?|Powers?|Scalars?)$")
+_MODEL_PREFIX = re.compile(r"^(Centre|Center)OfMass", re.IGNORECASE)
+
+#: Markers used for the standing-height sanity check when present.
+_HEAD_MARKERS = ("LFHD", "RFHD", "LBHD", "RBHD", "C7")
+_FOOT_MARKERS = ("LTOE", "RTOE", "LHEE", "RHEE", "LANK", "RANK")
+
+
+def is_model_output_name(label: str) -> bool:
+    """True when a (prefix-stripped) point label names a model output, not a marker."""
+    return bool(
+        _UNLABELED.match(label)
+        or _VIRTUAL.match(label)
+        or _MODEL_SUFFIX.search(label)
+        or _MODEL_PREFIX.match(label)
+    )
+
+
+def _param_list(group: dict[str, Any], name: str) -> list[str]:
+    """A string parameter and its continuations (``NAME``, ``NAME2``, ``NAME3`` ...)."""
+    out: list[str] = []
+    keys = [name] + [f"{name}{i}" for i in range(2, 100)]
+    for k in keys:
+        if k not in group:
+            if k != name:
+                break
+            continue
+        val = group[k].get("value", [])
+        if isinstance(val, str):
+            val = [val]
+        out.extend(str(v).strip() for v in val)
+    return out
+
+
+def _split_subject(label: str) -> tuple[str | None, str]:
+    if ":" in label:
+        subj, name = label.split(":", 1)
+        return subj.strip(), name.strip()
+    return None, label.strip()
+
+
+def _precheck_header(path: Path, data: bytes) -> None:
+    """Reject files that are obviously not C3D or truncated before handing them to ezc3d."""
+    if len(data) == 0:
+        raise InputFileError(path, "empty file")
+    if len(data) < 512:
+        raise InputFileError(path, f"not a C3D file: only {len(data)} bytes (a header is 512)")
+    if data[1] != 0x50:
+        raise InputFileError(
+            path, f"not a C3D file: byte 2 is 0x{data[1]:02x}, a C3D header has 0x50 there"
+        )
+    param_block = data[0]
+    if param_block < 1 or len(data) < 512 * param_block:
+        raise InputFileError(path, "truncated or corrupt C3D: parameter section missing")
+    proc = data[512 * (param_block - 1) + 3] if len(data) > 512 * (param_block - 1) + 3 else 0
+    if proc not in (84, 85, 86):
+        raise InputFileError(
+            path, f"corrupt C3D: unknown processor type {proc} in the parameter section"
+        )
+    endian = ">" if proc == 86 else "<"
+    n_points, n_analog, first, last = struct.unpack(endian + "HHHH", data[2:10])
+    data_start = struct.unpack(endian + "H", data[16:18])[0]
+    n_frames = int(last) - int(first) + 1
+    if n_frames > 0 and data_start >= 1 and last < 65535:
+        min_bytes = (data_start - 1) * 512 + n_frames * (4 * n_points + n_analog) * 2
+        if len(data) < min_bytes:
+            raise InputFileError(
+                path,
+                f"truncated C3D: header announces {n_frames} frames of {n_points} points, "
+                f"the file holds {len(data)} bytes (at least {min_bytes} needed)",
+            )
+
+
+def _read_ezc3d(path: Path) -> Any:
+    import ezc3d
+
+    try:
+        return ezc3d.c3d(str(path), extract_forceplat_data=False)
+    except Exception as exc:  # ezc3d raises RuntimeError/OSError/ValueError on bad files
+        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise InputFileError(path, f"corrupt or unreadable C3D ({msg})") from None
+
+
+def _standing_height_check(
+    path: Path, labels: Sequence[str], pos: np.ndarray, units: str, subject: str | None
+) -> None:
+    """Reject impossible units: the subject's vertical marker extent must be 1-2.5 m.
+
+    The vertical axis is taken as the axis with the largest median per-frame extent. The
+    strict 1-2.5 m range applies when head and foot markers are present; otherwise only a
+    loose 0.3-4 m range (catching factor-10 unit errors) on frames with at least 8 markers.
+    """
+    ok = np.isfinite(pos).all(axis=2)
+    frames = ok.sum(axis=1) >= 8
+    if frames.sum() == 0:
+        return
+    p = pos[frames]
+    ext = np.nanmax(p, axis=1) - np.nanmin(p, axis=1)  # (n, 3)
+    med = np.median(ext, axis=0)
+    axis = int(np.argmax(med))
+    has_head = any(m in labels for m in _HEAD_MARKERS)
+    has_foot = any(m in labels for m in _FOOT_MARKERS)
+    if has_head and has_foot:
+        h = float(med[axis])
+        lo, hi = 1.0, 2.5
+    else:
+        h = float(med[axis])
+        lo, hi = 0.3, 4.0
+    if not (lo <= h <= hi):
+        who = f"subject {subject!r}" if subject else "the subject"
+        raise InputFileError(
+            path,
+            f"units cannot be right: POINT:UNITS {units!r} makes {who} {h:.3g} m tall "
+            f"(markers' median vertical extent; expected {lo:g}-{hi:g} m); "
+            "pass the correct units to override",
+        )
+
+
+def load_c3d(
+    path: str | Path, subject: str | None = None, *, units: str | None = None
+) -> MarkerRecording:
+    """Read the markers of one subject from a C3D file.
+
+    Parameters
+    ----------
+    path : the C3D file.
+    subject : subject prefix to select (``"Derrick"`` for ``Derrick:LASI``); needed when the
+        file holds several subjects.
+    units : ``"mm"``, ``"cm"`` or ``"m"`` to override ``POINT:UNITS``.
+
+    Returns
+    -------
+    MarkerRecording with ``positions_m`` ``(N, M, 3)`` metres (NaN where invalid), ``valid``
+    ``(N, M)``, ``time_s`` ``(N,)`` = ``(first_frame - 1 + arange(N)) / rate_hz`` seconds.
+    """
+    p = Path(path)
+    try:
+        raw = p.read_bytes()
+    except FileNotFoundError:
+        raise InputFileError(p, "file not found") from None
+    except OSError as exc:
+        raise InputFileError(p, f"cannot read: {exc.strerror}") from None
+    _precheck_header(p, raw)
+    c = _read_ezc3d(p)
+    try:
+        return _from_ezc3d(p, c, subject, units)
+    except InputFileError:
+        raise
+    except (KeyError, IndexError, ValueError, TypeError) as exc:
+        raise InputFileError(p, f"corrupt C3D: {type(exc).__name__}: {exc}") from None
+
+
+def _from_ezc3d(p: Path, c: Any, subject: str | None, units: str | None) -> MarkerRecording:
+    notes: list[str] = []
+    params = c["parameters"]
+    point = params.get("POINT", {})
+    header = c["header"]["points"]
+    pts = np.asarray(c["data"]["points"], dtype=float)  # (4, M, N)
+    if pts.ndim != 3 or pts.shape[1] == 0:
+        raise InputFileError(p, "the C3D file holds no 3-D points")
+    n_pts, n_frames = pts.shape[1], pts.shape[2]
+    if n_frames == 0:
+        raise InputFileError(p, "the C3D file holds no frames")
+    expected = int(header["last_frame"]) - int(header["first_frame"]) + 1
+    if 0 < n_frames < expected:
+        raise InputFileError(
+            p, f"truncated C3D: header announces {expected} frames, the file holds {n_frames}"
+        )
+
+    labels_all = _param_list(point, "LABELS")
+    if len(labels_all) < n_pts:
+        notes.append(f"{n_pts - len(labels_all)} points have no label: ignored")
+        n_pts = len(labels_all)
+    labels_all = labels_all[:n_pts]
+
+    rate = float(header.get("frame_rate", 0.0) or 0.0)
+    if "RATE" in point and np.size(point["RATE"]["value"]) > 0:
+        rate = float(np.ravel(point["RATE"]["value"])[0])
+    if not np.isfinite(rate) or rate <= 0:
+        raise InputFileError(p, f"invalid point rate {rate!r} Hz in the C3D")
+
+    # units
+    file_units_l = _param_list(point, "UNITS") if "UNITS" in point else []
+    file_units = file_units_l[0].lower() if file_units_l and file_units_l[0] else ""
+    if not file_units:
+        notes.append("POINT:UNITS absent: read as mm")
+        file_units = "mm"
+    use_units = units.lower().strip() if units is not None else file_units
+    if use_units not in UNIT_SCALE_TO_M:
+        src = "units override" if units is not None else "POINT:UNITS"
+        raise InputFileError(
+            p, f"unknown {src} {use_units!r} (known: {', '.join(UNIT_SCALE_TO_M)})"
+        )
+    if units is not None and use_units != file_units:
+        notes.append(f"units {use_units!r} used instead of the file's {file_units!r}")
+    scale = UNIT_SCALE_TO_M[use_units]
+
+    # model outputs
+    outputs: set[str] = set()
+    groups = list(MODEL_OUTPUT_GROUPS) + [
+        g for g in _param_list(point, "TYPE_GROUPS") if g and g.upper() in point
+    ]
+    for g in groups:
+        if g in point:
+            outputs.update(_split_subject(x)[1] for x in _param_list(point, g))
+
+    # subjects
+    split = [_split_subject(lab) for lab in labels_all]
+    subjects: list[str] = []
+    for s, _ in split:
+        if s is not None and s not in subjects:
+            subjects.append(s)
+    chosen: str | None
+    if len(subjects) > 1:
+        if subject is None:
+            raise InputFileError(
+                p,
+                f"several subjects in the file ({', '.join(subjects)}): choose one "
+                "(--subject / session subject)",
+            )
+        if subject not in subjects:
+            raise InputFileError(
+                p, f"subject {subject!r} not in the file (subjects: {', '.join(subjects)})"
+            )
+        chosen = subject
+    elif len(subjects) == 1:
+        if subject is not None and subject != subjects[0]:
+            raise InputFileError(
+                p, f"subject {subject!r} not in the file (subjects: {subjects[0]})"
+            )
+        chosen = subjects[0]
+    else:
+        chosen = subject
+        if subject is not None:
+            names = _param_list(params.get("SUBJECTS", {}), "NAMES")
+            notes.append(
+                f"labels carry no subject prefix; subject {subject!r} taken as the only one"
+                + (f" (SUBJECTS:NAMES {', '.join(names)})" if names else "")
+            )
+
+    keep: list[int] = []
+    keep_labels: list[str] = []
+    excluded: list[str] = []
+    dropped_dupes: list[str] = []
+    other_subject = 0
+    for i, (s, name) in enumerate(split):
+        if len(subjects) > 1 and s != chosen:
+            other_subject += s is not None
+            continue
+        if name in outputs or is_model_output_name(name):
+            excluded.append(name or "<empty>")
+            continue
+        if name in keep_labels:
+            dropped_dupes.append(name)
+            continue
+        keep.append(i)
+        keep_labels.append(name)
+    if excluded:
+        shown = ", ".join(excluded[:6]) + (", ..." if len(excluded) > 6 else "")
+        notes.append(f"{len(excluded)} non-marker points excluded (model outputs, virtual or "
+                     f"unlabeled: {shown})")
+    if dropped_dupes:
+        notes.append(f"duplicate labels, first kept: {', '.join(sorted(set(dropped_dupes)))}")
+    if other_subject:
+        notes.append(f"subject {chosen!r} chosen; {other_subject} points of other subjects "
+                     f"({', '.join(s for s in subjects if s != chosen)}) dropped")
+    if not keep:
+        raise InputFileError(p, "no marker points in the C3D (only model outputs)")
+
+    xyz = np.transpose(pts[:3, keep, :], (2, 1, 0)) * scale  # (N, M, 3)
+    resid = c["data"].get("meta_points", {}).get("residuals")
+    valid = np.isfinite(xyz).all(axis=2) & ~np.all(xyz == 0.0, axis=2)
+    if resid is not None and np.size(resid) > 0:
+        r = np.asarray(resid, dtype=float)[0][keep, :].T  # (N, M)
+        valid &= r >= 0
+    xyz = np.where(valid[:, :, None], xyz, np.nan)
+
+    all_nan = [keep_labels[j] for j in range(len(keep)) if not valid[:, j].any()]
+    if all_nan:
+        notes.append(f"markers never visible: {', '.join(all_nan)}")
+    if not valid.any():
+        raise InputFileError(p, "every marker sample in the C3D is invalid")
+    _standing_height_check(p, keep_labels, xyz, use_units, chosen)
+
+    first_frame = int(header["first_frame"]) + 1  # ezc3d is 0-based; the file is 1-based
+    time_s = (first_frame - 1 + np.arange(n_frames)) / rate
+    return MarkerRecording(
+        labels=tuple(keep_labels),
+        rate_hz=rate,
+        time_s=time_s,
+        positions_m=xyz,
+        valid=valid,
+        first_frame=first_frame,
+        subject=chosen,
+        units_in_file=file_units,
+        source=p,
+        notes=tuple(notes),
+    )
+
+
+def c3d_subjects(path: str | Path) -> list[str]:
+    """Subject prefixes found in a C3D's point labels (empty when labels carry none)."""
+    p = Path(path)
+    try:
+        raw = p.read_bytes()
+    except OSError as exc:
+        raise InputFileError(p, f"cannot read: {exc.strerror}") from None
+    _precheck_header(p, raw)
+    c = _read_ezc3d(p)
+    out: list[str] = []
+    for lab in _param_list(c["parameters"].get("POINT", {}), "LABELS"):
+        s, _ = _split_subject(lab)
+        if s is not None and s not in out:
+            out.append(s)
+    return out
+
+
+def write_c3d(
+    path: str | Path,
+    labels: Sequence[str],
+    positions_m: np.ndarray,
+    rate_hz: float,
+    *,
+    first_frame: int = 1,
+    units: str = "mm",
+) -> None:
+    """Write markers to a C3D file with ezc3d (float format), atomically.
+
+    ``labels`` (M,), ``positions_m`` ``(N, M, 3)`` metres (NaN = missing, written as invalid
+    with residual -1), ``rate_hz`` frames per second, ``first_frame`` the 1-based header first
+    frame (so :func:`load_c3d` gives ``time_s[0] = (first_frame - 1) / rate_hz``), ``units``
+    ``"mm"`` or ``"m"`` (``POINT:UNITS``). More than 255 labels go to ``LABELS2`` ...
+    """
+    import ezc3d
+
+    pos = np.asarray(positions_m, dtype=float)
+    labels = [str(x) for x in labels]
+    if pos.ndim != 3 or pos.shape[2] != 3 or pos.shape[1] != len(labels):
+        raise ValueError(f"positions_m must be (N, {len(labels)}, 3), got {pos.shape}")
+    if units not in UNIT_SCALE_TO_M:
+        raise ValueError(f"units must be one of {', '.join(UNIT_SCALE_TO_M)}, got {units!r}")
+    if first_frame < 1:
+        raise ValueError("first_frame is 1-based (>= 1)")
+    if not rate_hz > 0:
+        raise ValueError("rate_hz must be > 0")
+    n, m, _ = pos.shape
+    invalid = ~np.isfinite(pos).all(axis=2)  # (N, M)
+    data = np.ones((4, m, n))
+    vals = np.where(invalid[:, :, None], 0.0, pos / UNIT_SCALE_TO_M[units])
+    data[:3] = np.transpose(vals, (2, 1, 0))
+    resid = np.where(invalid.T, -1.0, 0.0)[None, :, :]
+
+    c = ezc3d.c3d()
+    c["parameters"]["POINT"]["RATE"]["value"] = [float(rate_hz)]
+    c["parameters"]["POINT"]["LABELS"]["value"] = labels
+    c["parameters"]["POINT"]["UNITS"]["value"] = [units]
+    c["data"]["points"] = data
+    c["data"]["meta_points"] = {
+        "residuals": resid,
+        "camera_masks": np.zeros((7, m, n), dtype=bool),
+    }
+    c["header"]["points"]["first_frame"] = int(first_frame) - 1  # ezc3d counts from 0
+    with atomic_path(path) as tmp:
+        out = tmp.with_name(tmp.name + ".c3d")
+        try:
+            c.write(str(out))
+            os.replace(out, tmp)
+        finally:
+            if out.exists():
+                out.unlink()

@@ -1,0 +1,140 @@
+"""Tell a recording's format from its extension and content, and load it.
+
+Rules: a file whose second byte is 0x50 (the C3D header key) and which is at least one 512-byte
+block long is C3D (a ``.c3d`` name without it is rejected); JSON with ``joint_names`` and
+``frames`` is Azure ``offline_processor``; a text table whose header starts
+``timestamp;body_idx`` is the Azure mkv-extractor CSV; one whose header starts
+``time_s,body_id`` (optionally after ``#`` comment lines) is the Kinect 2 CSV. Anything else
+raises :class:`UnknownFormatError` listing the known formats.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from kinect_eval.errors import InputFileError, UnknownFormatError
+from kinect_eval.io.kinect2_csv import KNOWN_FORMATS
+from kinect_eval.recordings import MarkerRecording, SkeletonRecording
+
+SENSOR_OF_FORMAT = {"kinect2_csv": "kinect2", "azure_csv": "azure_kinect",
+                    "azure_json": "azure_kinect"}
+
+
+def _unknown(p: Path, what: str) -> UnknownFormatError:
+    return UnknownFormatError(p, f"unknown format: {what} (known formats: "
+                                 f"{', '.join(KNOWN_FORMATS)})")
+
+
+def detect_format(path: str | Path) -> str:
+    """``"c3d"``, ``"kinect2_csv"``, ``"azure_csv"`` or ``"azure_json"``; raises
+    :class:`InputFileError` (missing, empty) or :class:`UnknownFormatError`."""
+    p = Path(path)
+    try:
+        with p.open("rb") as fh:
+            head = fh.read(65536)
+    except FileNotFoundError:
+        raise InputFileError(p, "file not found") from None
+    except IsADirectoryError:
+        raise InputFileError(p, "is a folder, not a file") from None
+    except OSError as exc:
+        raise InputFileError(p, f"cannot read: {exc.strerror}") from None
+    if not head.strip():
+        raise InputFileError(p, "empty file")
+    ext = p.suffix.lower()
+    if len(head) >= 2 and head[1] == 0x50 and (
+        ext == ".c3d" or (len(head) >= 512 and 1 <= head[0] < 32)
+    ):
+        return "c3d"
+    if ext == ".c3d":
+        if len(head) < 512:
+            raise InputFileError(p, f"not a C3D file: only {len(head)} bytes (a header is 512)")
+        raise InputFileError(
+            p, f"not a C3D file: byte 2 is 0x{head[1]:02x}, a C3D header has 0x50 there"
+        )
+    if b"\x00" in head[:4096]:
+        raise _unknown(p, "binary content that is not C3D")
+    try:
+        text = head.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        if exc.start < len(head) - 4:  # not only a multi-byte char cut at the read limit
+            raise _unknown(p, "neither C3D nor UTF-8 text") from None
+        text = head[: exc.start].decode("utf-8-sig")
+    s = text.lstrip()
+    if s.startswith("{") or ext == ".json":
+        if '"joint_names"' in text and '"frames"' in text:
+            return "azure_json"
+        if ext == ".json" or s.startswith("{"):
+            raise _unknown(p, "JSON without 'joint_names' and 'frames' (not offline_processor)")
+    lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
+    comments = [ln for ln in lines if ln.startswith("#")]
+    body = [ln for ln in lines if not ln.startswith("#")]
+    first = body[0] if body else ""
+    low = first.lower().replace(" ", "")
+    if low.startswith("timestamp;body_idx") or low.startswith("timestamp,body_idx"):
+        return "azure_csv"
+    if low.startswith("time_s,body_id") or any("kinect-eval kinect2 csv" in c for c in comments):
+        return "kinect2_csv"
+    if "(x)" in first and "(y)" in first:
+        raise _unknown(p, "a marker table 'LABEL (x);...' without timestamp/body_idx columns "
+                          "(export the trial as C3D instead)")
+    return _unknown_raise(p, first)
+
+
+def _unknown_raise(p: Path, first: str) -> str:
+    shown = first[:60] + ("..." if len(first) > 60 else "")
+    raise _unknown(p, f"unrecognised header {shown!r}")
+
+
+def load_skeleton(
+    path: str | Path,
+    *,
+    sensor_model: str | None = None,
+    sdk_version: str | None = None,
+    units: str | None = None,
+    body_id: int | None = None,
+) -> SkeletonRecording:
+    """Load a Kinect 2 or Azure Kinect skeleton file of any supported format.
+
+    ``sensor_model`` (``"kinect2"`` / ``"azure_kinect"``), when given, must agree with the file.
+    """
+    p = Path(path)
+    fmt = detect_format(p)
+    if fmt == "c3d":
+        raise InputFileError(p, "a C3D motion-capture file, not a depth-camera skeleton")
+    file_model = SENSOR_OF_FORMAT[fmt]
+    if sensor_model is not None and sensor_model != file_model:
+        raise InputFileError(
+            p, f"sensor model {sensor_model!r} expected, but the file is {fmt} ({file_model})"
+        )
+    if fmt == "kinect2_csv":
+        from kinect_eval.io.kinect2_csv import load_kinect2_csv
+
+        rec = load_kinect2_csv(p, body_id=body_id, units=units)
+        if sdk_version and not rec.sdk_version:
+            rec = _with_version(rec, sdk_version)
+        return rec
+    from kinect_eval.io.azure import load_azure_csv, load_azure_json
+
+    if fmt == "azure_csv":
+        return load_azure_csv(p, sdk_version=sdk_version, body_id=body_id, units=units)
+    return load_azure_json(p, sdk_version=sdk_version, body_id=body_id, units=units)
+
+
+def _with_version(rec: SkeletonRecording, v: str) -> SkeletonRecording:
+    from dataclasses import replace
+
+    return replace(rec, sdk_version=v)
+
+
+def load_any(path: str | Path, **kw: Any) -> MarkerRecording | SkeletonRecording:
+    """Load any supported file: C3D -> MarkerRecording (``subject=``, ``units=`` accepted),
+    skeleton files -> SkeletonRecording (keywords of :func:`load_skeleton`)."""
+    p = Path(path)
+    fmt = detect_format(p)
+    if fmt == "c3d":
+        from kinect_eval.io.c3d import load_c3d
+
+        return load_c3d(p, subject=kw.get("subject"), units=kw.get("units"))
+    kw = {k: v for k, v in kw.items() if k in ("sensor_model", "sdk_version", "units", "body_id")}
+    return load_skeleton(p, **kw)
