@@ -553,8 +553,9 @@ def starter_manifest(name: str, proposed: ProposedSession, *, protocol: str = "c
         "# ankle_width_mm = 70.0",
     ]
     for s in proposed.sensors:
-        where = f"{s.folder}/" if s.folder not in ("", ".") else ""
-        out += ["", "[[sensors]]", f"# files {where}{s.prefix or '<trial>'}*"]
+        where = f"{s.folder}/" if s.folder not in ("", ".") else "./"
+        named = f"'{s.prefix}' and the trial's name" if s.prefix else "the trial's name"
+        out += ["", "[[sensors]]", f"# its files: in {where}, named {named}"]
         out.append(f"id = {q(s.id, 'id')}")
         out.append(f"model = {q(s.model, 'model')}   # kinect2 | azure_kinect (from the format)")
         if s.placement_deg is None:
