@@ -345,3 +345,15 @@ def test_propose_single_trial_and_same_prefix_in_two_folders():
     assert p.trials[0].recordings == {"left_cam": "left/cam.csv", "right_cam": "right/cam.json"}
     p = propose_session([("a/squat.c3d", "c3d"), ("b/squat.c3d", "c3d")])
     assert [t.id for t in p.trials] == ["a", "b"]
+
+
+def test_documented_example_loads(tmp_path):
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "session.md").read_text()
+    example = doc.split("```toml\n", 1)[1].split("```", 1)[0]
+    text = example.replace('protocol = "colombel2020"', 'protocol = "protocols/tiny.toml"')
+    assert text != example
+    s = load_session(_session_dir(tmp_path, text))
+    assert [x.id for x in s.sensors] == ["k2_m80", "az_p80"]
+    assert [t.id for t in s.trials] == ["squat", "wave"]
+    assert s.measurements["ankle_width_mm"] == 70.0
+    assert s.trials[0].time_offsets_s == {"k2_m80": 0.012}
