@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from kinect_eval.errors import KinectEvalError, ValidationFailed
+from kinect_eval.io.resources import read_toml
 from kinect_eval.joints import RETAINED_JOINTS
 from kinect_eval.recordings import MarkerRecording, SkeletonRecording
 from kinect_eval.session import Session
@@ -148,6 +149,11 @@ def validate_session(session: Session, *, keep_recordings: bool = False) -> Vali
     notes: list[str] = []
     rows: list[ValidationRow] = []
     kept: dict[tuple[str, str], MarkerRecording | SkeletonRecording] = {}
+
+    try:
+        read_toml(session.protocol_path)
+    except KinectEvalError as exc:
+        problems.append(f"{fname}: session.protocol: {exc}")
 
     required: tuple[str, ...] = ()
     try:

@@ -217,6 +217,7 @@ def test_missing_c3d_bad_marker_set_and_wrong_model(tmp_path):
     pytest.importorskip("kinect_eval.io.detect")
     d = write_session(tmp_path / "S")
     (d / "mocap" / "squat.c3d").unlink()
+    (d / "protocol.toml").write_text("name = [unclosed\n")
     text = (d / "session.toml").read_text()
     text = text.replace('marker_set = "tiny_set.toml"', 'marker_set = "no_such_set"')
     text = text.replace('model = "kinect2"', 'model = "azure_kinect"')
@@ -226,7 +227,10 @@ def test_missing_c3d_bad_marker_set_and_wrong_model(tmp_path):
     assert any(p.startswith("session.toml: session.marker_set: ") and "no_such_set" in p
                for p in probs), probs
     assert any(p.startswith("session.toml: trials[0].c3d: file not found: ") for p in probs)
+    assert any(p.startswith("session.toml: session.protocol: ") and "protocol.toml" in p
+               and "not valid TOML" in p for p in probs), probs
     assert any("k2_m80_squat.csv" in p for p in probs), probs  # kinect2 file, azure sensor
+    assert len(probs) == 4, probs
     assert report.row("squat", "c3d").status == "missing"
     assert report.row("squat", "az_p80").overlap_s is None  # nothing to overlap with
 
