@@ -567,6 +567,11 @@ def starter_manifest(name: str, proposed: ProposedSession, *, protocol: str = "c
         if s.model == "azure_kinect":
             out.append('# sdk_version = "0.9.2"   # EDIT if the file cannot tell 26 from 32 joints')
         out.append('# units = "m"   # only to override the units the file implies ("m" | "mm")')
+    if not proposed.sensors:
+        out += ["", "# EDIT: init matched no recording to a trial; describe each camera, and give",
+                "# each trial a recording per sensor id in `recordings`:",
+                "# [[sensors]]", '# id = "k2_0"', '# model = "kinect2"   # kinect2 | azure_kinect',
+                "# placement_deg = 0.0"]
     for t in proposed.trials:
         out += ["", "[[trials]]", f"id = {q(t.id, 'id')}",
                 f"task = {q(t.id, 'task')}   # EDIT: the protocol's task name",

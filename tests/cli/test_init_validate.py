@@ -124,3 +124,17 @@ def test_init_without_c3d_is_a_clear_error(tmp_path, capsys):
     assert not (tmp_path / "empty" / "session.toml").exists()
     assert main(["init", str(tmp_path / "nope")]) == 1
     assert "not a folder" in capsys.readouterr().err
+
+
+def test_init_with_c3d_only_writes_a_sensor_template(tmp_path, capsys):
+    d = tmp_path / "lab"
+    tv.write_markers(d / "static.c3d", ["LFHD", "RFHD", "LTOE", "RTOE", "LASI", "RASI",
+                                        "SACR", "LKNE", "RKNE"])
+    assert main(["init", str(d)]) == 0
+    assert "1 trial(s), 0 sensor(s)" in capsys.readouterr().out
+    text = (d / "session.toml").read_text()
+    assert "# [[sensors]]" in text and 'c3d = "static.c3d"' in text
+    raw = tomllib.loads(text)
+    assert raw["trials"] == [{"id": "static", "task": "static", "c3d": "static.c3d",
+                              "recordings": {}}]
+    assert "sensors" not in raw
