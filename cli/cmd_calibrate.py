@@ -9,6 +9,10 @@ import click
 import numpy as np
 
 from kinect_eval.errors import CalibrationError
+from kinect_eval.recordings import SkeletonRecording
+
+#: Above this residual (mm) the command suggests a clock offset estimated from the motion.
+HINT_RESIDUAL_MM = 80.0
 
 
 @click.command("calibrate")
@@ -59,6 +63,24 @@ def command(a_recording: Path, b_recording: Path, json_out: Path | None,
     else:
         click.echo("converged: no (the transform was still changing at the last frame; "
                    "use a longer recording with more motion)")
+    if res.residual_mm > HINT_RESIDUAL_MM:
+        _offset_hint(rec_a, rec_b, offset_b_s)
     if json_out is not None:
         write_text(json_out, json.dumps(res.as_json_dict(), indent=2) + "\n")
         click.echo(f"wrote {json_out}")
+
+
+def _offset_hint(rec_a: SkeletonRecording, rec_b: SkeletonRecording, offset_b_s: float) -> None:
+    """A large residual often means the clocks differ: say what the motion suggests."""
+    from kinect_eval.timealign import estimate_offset_between
+
+    try:
+        est = estimate_offset_between(rec_a, rec_b)
+    except CalibrationError:
+        return
+    if not est.trustworthy:
+        click.echo(f"note: large residual; the clock offset could not be estimated from the "
+                   f"motion ({est.reason})")
+    elif abs(est.offset_s - offset_b_s) > 0.5 / max(rec_a.rate_hz, 1.0):
+        click.echo(f"note: large residual; the motion of both skeletons suggests "
+                   f"--offset-b-s {est.offset_s:.4f} (correlation {est.quality:.2f})")

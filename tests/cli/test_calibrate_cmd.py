@@ -1,5 +1,6 @@
 import dataclasses
 import json
+import re
 
 import numpy as np
 from kinect_eval.cli.main import main
@@ -107,3 +108,17 @@ def test_missing_file(tmp_path, capsys):
     code = main(["calibrate", str(tmp_path / "nope.csv"), str(tmp_path / "nope2.csv")])
     err = capsys.readouterr().err
     assert code != 0 and "nope.csv" in err and "Traceback" not in err
+
+
+def test_large_residual_suggests_the_clock_offset(real_data, tmp_path, capsys, rng):
+    src = real_data / "pymocapviewer" / "azure_positions.csv"
+    rec = load_azure_csv(src)
+    pb = apply_transform(rec.positions_m, *invert_transform(R_TRUE, T_TRUE))
+    pb = pb + 0.01 * rng.standard_normal(pb.shape)
+    b_path = tmp_path / "b.csv"
+    write_azure_csv(b_path, dataclasses.replace(rec, positions_m=pb, time_s=rec.time_s + 0.4))
+    assert main(["calibrate", str(src), str(b_path)]) == 0  # runs, but pairs the wrong frames
+    out = capsys.readouterr().out
+    m = re.search(r"suggests --offset-b-s ([-+0-9.]+)", out)
+    assert m is not None, out
+    assert abs(float(m.group(1)) - 0.4) < 1 / 30
