@@ -77,6 +77,8 @@ def _lab_folder(root: Path) -> Path:
     (d / "tiny_set.toml").rename(root.parent / "tiny_set.toml")
     (d / "notes").mkdir()
     (d / "notes" / "readme.csv").write_text("a,b\n1,2\n")
+    (d / ".cache").mkdir()
+    (d / ".cache" / "hidden_squat.csv").write_text("a,b\n1,2\n")
     return d
 
 
@@ -89,6 +91,7 @@ def test_init_then_load_session_round_trip(tmp_path, capsys):
     assert "wrote" in out and "1 trial(s), 2 sensor(s)" in out
     text = (d / "session.toml").read_text()
     assert "EDIT" in text and "placement_deg" in text and "notes/readme.csv" in text
+    assert "hidden_squat" not in text  # hidden folders are not scanned
     raw = tomllib.loads(text)
     assert raw["schema_version"] == 1
     s = load_session(d)
