@@ -1,0 +1,520 @@
+"""Figures and the PDF report. The only module that imports matplotlib (lazily, Agg backend).
+
+Inputs are the pipeline's tidy tables (see :mod:`kinect_eval.comparison` for their columns)
+and, for Fig. 4, a long DataFrame of segment-length samples with columns ``sensor_model``,
+``series`` (``"raw"`` or a fusion variant name), ``segment``, ``length_m``.
+Every file is written whole or not at all (:func:`kinect_eval.io.atomic.atomic_path`).
+PDFs carry no creation date, so the same inputs give the same bytes.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import pandas as pd
+
+from kinect_eval.comparison import (
+    FACING_COLUMNS,
+    MODEL_LABELS,
+    Stat,
+    best_columns,
+    cell_map,
+    column_label,
+    fmt_cell,
+    model_order,
+    ordered_columns,
+    row_label,
+)
+from kinect_eval.errors import InputFileError, KinectEvalError
+from kinect_eval.io.atomic import atomic_path
+from kinect_eval.io.published import side_key
+from kinect_eval.joints import RETAINED_JOINTS, SEGMENTS
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+A4_LANDSCAPE = (11.69, 8.27)
+#: The paper's Fig. 4 colours: (sensor model, series) -> colour.
+PAPER_COLOURS: dict[tuple[str, str], str] = {
+    ("kinect2", "raw"): "#8b0000",        # dark red
+    ("kinect2", "H"): "#ff8c00",          # orange
+    ("kinect2", "noH"): "#ffd700",        # yellow
+    ("azure_kinect", "raw"): "#1f3fbf",   # blue
+    ("azure_kinect", "H"): "#87cefa",     # light blue
+    ("azure_kinect", "noH"): "#008080",   # teal
+}
+_GREYS = ("#4d4d4d", "#7a7a7a", "#a6a6a6", "#cccccc", "#5f5f5f", "#929292", "#b8b8b8")
+_RC = {"pdf.fonttype": 42, "ps.fonttype": 42, "font.family": "DejaVu Sans",
+       "svg.hashsalt": "kinect-eval"}
+_PDF_META = {"CreationDate": None, "Creator": "kinect-eval", "Producer": "kinect-eval"}
+
+
+def _mpl() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    return matplotlib
+
+
+def _new_figure(size: tuple[float, float] = A4_LANDSCAPE) -> Figure:
+    _mpl()
+    from matplotlib.figure import Figure
+
+    return Figure(figsize=size)
+
+
+def _save_pdf_png(fig: Figure, pdf_path: str | Path, png_path: str | Path) -> None:
+    mpl = _mpl()
+    with mpl.rc_context(_RC):
+        with atomic_path(pdf_path) as tmp:
+            fig.savefig(tmp, format="pdf", metadata=_PDF_META)
+        with atomic_path(png_path) as tmp:
+            fig.savefig(tmp, format="png", dpi=120, metadata={"Software": None})
+
+
+def series_colour(model: str, series: str, others: Sequence[str] = ()) -> str:
+    """Fig. 4 colour of a series; variants outside the paper's get grey shades (in ``others``
+    order)."""
+    c = PAPER_COLOURS.get((model, series))
+    if c is not None:
+        return c
+    idx = list(others).index(series) if series in others else 0
+    return _GREYS[idx % len(_GREYS)]
+
+
+def _series_label(series: str) -> str:
+    return "raw" if series == "raw" else column_label(f"fusion_{series}")
+
+
+def _series_order(series: Sequence[str]) -> list[str]:
+    known = [s for s in ("raw", "H", "noH") if s in series]
+    return known + sorted(set(series) - set(known))
+
+
+# --------------------------------------------------------------------------- figures
+
+
+def figure4_segment_lengths(
+    lengths_df: pd.DataFrame, pdf_path: str | Path, png_path: str | Path
+) -> None:
+    """Fig. 4: boxplots of the 14 segment lengths [m], raw against filtered, per Kinect.
+
+    One panel per segment; in each, one box per (sensor model, series) in the paper's colours.
+    """
+    need = ("sensor_model", "series", "segment", "length_m")
+    missing = [c for c in need if c not in lengths_df.columns]
+    if missing:
+        raise KinectEvalError(f"segment-length samples lack column(s) {', '.join(missing)}")
+    df = lengths_df[np.isfinite(lengths_df["length_m"].astype(float))]
+    models = model_order(df["sensor_model"].astype(str).unique())
+    boxes: list[tuple[str, str]] = []
+    for m in models:
+        ser = df.loc[df["sensor_model"] == m, "series"].astype(str).unique()
+        boxes += [(m, s) for s in _series_order(list(ser))]
+    others = sorted({s for _, s in boxes if s not in ("raw", "H", "noH")})
+    segs = [s for s in SEGMENTS if s in set(df["segment"].astype(str))]
+    segs += sorted(set(df["segment"].astype(str)) - set(segs))
+
+    fig = _new_figure((16.0, 8.0))
+    if not segs or not boxes:
+        fig.text(0.5, 0.5, "no segment-length samples", ha="center", va="center")
+    else:
+        ncol = 7
+        nrow = max(1, math.ceil(len(segs) / ncol))
+        grouped = {k: g["length_m"].to_numpy(float)
+                   for k, g in df.groupby(["sensor_model", "series", "segment"], sort=False)}
+        for i, seg in enumerate(segs):
+            ax = fig.add_subplot(nrow, ncol, i + 1)
+            data = [grouped.get((m, s, seg), np.empty(0)) for m, s in boxes]
+            pos = [j for j, d in enumerate(data) if d.size]
+            if pos:
+                bp = ax.boxplot([data[j] for j in pos], positions=pos, widths=0.7,
+                                patch_artist=True, showfliers=True,
+                                flierprops={"markersize": 1.5, "alpha": 0.4, "rasterized": True},
+                                medianprops={"color": "black", "linewidth": 1.0})
+                for patch, j in zip(bp["boxes"], pos, strict=True):
+                    m, s = boxes[j]
+                    patch.set_facecolor(series_colour(m, s, others))
+            ax.set_xlim(-0.6, len(boxes) - 0.4)
+            ax.set_xticks([])
+            ax.set_title(row_label(seg), fontsize=9)
+            ax.tick_params(labelsize=7)
+            if i % ncol == 0:
+                ax.set_ylabel("length [m]", fontsize=8)
+        from matplotlib.patches import Patch
+
+        handles = [Patch(facecolor=series_colour(m, s, others), edgecolor="black",
+                         label=f"{_series_label(s)} {MODEL_LABELS.get(m, m)}")
+                   for m, s in boxes]
+        fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), 6), fontsize=8,
+                   frameon=False)
+        fig.suptitle("Segment lengths over all trials, raw and filtered (cf. paper Fig. 4)")
+        fig.subplots_adjust(left=0.05, right=0.99, top=0.9, bottom=0.1, wspace=0.45,
+                            hspace=0.3)
+    _save_pdf_png(fig, pdf_path, png_path)
+
+
+def _column_colour(model: str, col: str, cols: Sequence[str]) -> str:
+    if col.startswith("fusion_"):
+        v = col.removeprefix("fusion_")
+        others = [c.removeprefix("fusion_") for c in cols
+                  if c.startswith("fusion_") and c not in ("fusion_H", "fusion_noH")]
+        return series_colour(model, v, others)
+    raw = [c for c in cols if not c.startswith("fusion_")]
+    base = PAPER_COLOURS.get((model, "raw"), "#444444")
+    mpl = _mpl()
+    rgb = np.array(mpl.colors.to_rgb(base))
+    k = raw.index(col) if col in raw else 0
+    frac = 0.55 * k / max(len(raw) - 1, 1)  # lighter shades for the later placements
+    return str(mpl.colors.to_hex(rgb + (1.0 - rgb) * frac))
+
+
+def joint_error_bars(table2: pd.DataFrame, pdf_path: str | Path, png_path: str | Path) -> None:
+    """Error per joint [mm], one panel per sensor model: a bar per column (raw placements and
+    fusion variants) with SD whiskers."""
+    cells = cell_map(table2, "joint")
+    models = model_order(cells)
+    fig = _new_figure((14.0, 4.2 * max(len(models), 1) + 0.6))
+    if not models:
+        fig.text(0.5, 0.5, "no joint errors", ha="center", va="center")
+    joints = [*RETAINED_JOINTS, "total"]
+    for i, model in enumerate(models):
+        ax = fig.add_subplot(len(models), 1, i + 1)
+        cols = ordered_columns(cells[model])
+        width = 0.8 / max(len(cols), 1)
+        x = np.arange(len(joints), dtype=float)
+        for k, col in enumerate(cols):
+            vals = [cells[model][col].get(j, (math.nan, math.nan, 0.0)) for j in joints]
+            means = np.array([v[0] for v in vals])
+            sds = np.array([v[1] for v in vals])
+            ax.bar(x - 0.4 + width * (k + 0.5), means, width, yerr=sds, capsize=1.5,
+                   color=_column_colour(model, col, cols), edgecolor="black", linewidth=0.3,
+                   error_kw={"elinewidth": 0.6}, label=column_label(col))
+        ax.set_xticks(x)
+        ax.set_xticklabels([row_label(j) for j in joints], rotation=45, ha="right", fontsize=8)
+        ax.set_ylabel("error [mm]")
+        ax.set_ylim(bottom=0)
+        ax.set_title(f"{MODEL_LABELS.get(model, model)}: joint-centre error (mean ± SD)")
+        ax.legend(fontsize=7, ncol=min(len(cols), 6), loc="upper left")
+        ax.grid(axis="y", linewidth=0.3)
+    fig.tight_layout()
+    _save_pdf_png(fig, pdf_path, png_path)
+
+
+# --------------------------------------------------------------------------- tables on pages
+
+
+def _draw_grid(
+    fig: Figure,
+    *,
+    top: float,
+    col_x: Sequence[float],
+    header_rows: Sequence[Sequence[tuple[str, int]]],
+    body: Sequence[Sequence[str]],
+    bold: Sequence[Sequence[bool]] | None = None,
+    row_h: float = 0.038,
+    fontsize: float = 8.0,
+) -> float:
+    """Draw a grid of text in figure coordinates; returns the y below the last row.
+
+    ``col_x`` are the column left edges plus the right edge (len = n_cols + 1);
+    ``header_rows`` are lists of ``(text, span)``; column 0 is left-aligned, others centred.
+    """
+    y = top
+    line = {"color": "black", "linewidth": 0.6}
+    fig.add_artist(_line(col_x[0], col_x[-1], y + row_h * 0.5, **line))
+    for hr in header_rows:
+        c = 0
+        for text, span in hr:
+            x0, x1 = col_x[c], col_x[c + span]
+            if c == 0 and span == 1:
+                fig.text(x0 + 0.003, y, text, fontsize=fontsize, va="center", weight="bold")
+            else:
+                fig.text((x0 + x1) / 2, y, text, fontsize=fontsize, va="center", ha="center",
+                         weight="bold")
+                if span > 1 and text:
+                    fig.add_artist(_line(x0 + 0.005, x1 - 0.005, y - row_h * 0.45, **line))
+            c += span
+        y -= row_h
+    fig.add_artist(_line(col_x[0], col_x[-1], y + row_h * 0.5, **line))
+    for r, row in enumerate(body):
+        for c, text in enumerate(row):
+            w = "bold" if bold is not None and bold[r][c] else "normal"
+            if c == 0:
+                fig.text(col_x[0] + 0.003, y, text, fontsize=fontsize, va="center", weight=w)
+            else:
+                fig.text((col_x[c] + col_x[c + 1]) / 2, y, text, fontsize=fontsize,
+                         va="center", ha="center", weight=w)
+        y -= row_h
+    fig.add_artist(_line(col_x[0], col_x[-1], y + row_h * 0.5, **line))
+    return y
+
+
+def _line(x0: float, x1: float, y: float, **kw: Any) -> Any:
+    _mpl()
+    from matplotlib.lines import Line2D
+
+    return Line2D([x0, x1], [y, y], **kw)
+
+
+def _col_edges(n: int, first: float = 0.13, left: float = 0.03, right: float = 0.97) -> list[float]:
+    w = (right - left - first) / max(n, 1)
+    return [left] + [left + first + w * i for i in range(n + 1)]
+
+
+def _wrap(text: str, width: int) -> list[str]:
+    import textwrap
+
+    return textwrap.wrap(text, width) or [""]
+
+
+def paper_table_pages(
+    cells: Mapping[str, Mapping[str, Mapping[str, Stat]]],
+    rows: Sequence[str],
+    *,
+    title: str,
+    max_columns: int = 11,
+) -> list[tuple[str, list[list[str]], list[list[bool]], list[tuple[str, list[str]]]]]:
+    """The content of the paper-style table pages (pure, for tests): one page with every sensor
+    model side by side when at most ``max_columns`` value columns, else one page per model.
+
+    Returns ``[(page_title, body_rows, bold_mask, groups)]`` with ``groups = [(model, cols)]``;
+    body rows start with the row label; bold marks the best of each row per model (the paper's
+    rule: smallest mean, the facing camera 0° excluded).
+    """
+    groups_all = [(m, ordered_columns(cells[m])) for m in model_order(cells)]
+    n_all = sum(len(c) for _, c in groups_all)
+    pages_groups = [groups_all] if n_all <= max_columns else [[g] for g in groups_all]
+    pages = []
+    for groups in pages_groups:
+        body: list[list[str]] = []
+        mask: list[list[bool]] = []
+        present = [r for r in rows if any(r in cells[m][c] for m, cols in groups for c in cols)]
+        for r in present:
+            text = [row_label(r)]
+            bold = [False]
+            for m, cols in groups:
+                vals = {c: cells[m][c][r][0] for c in cols if r in cells[m][c]}
+                best = best_columns(vals, exclude=FACING_COLUMNS, decimals=0)
+                for c in cols:
+                    st = cells[m][c].get(r)
+                    text.append(fmt_cell(st[0], st[1], 0) if st else "–")
+                    bold.append(c in best)
+            body.append(text)
+            mask.append(bold)
+        only = groups[0][0]
+        suffix = "" if len(pages_groups) == 1 else f": {MODEL_LABELS.get(only, only)}"
+        pages.append((title + suffix, body, mask, [(m, list(c)) for m, c in groups]))
+    return pages
+
+
+def _table_figures(
+    pages: list[tuple[str, list[list[str]], list[list[bool]], list[tuple[str, list[str]]]]],
+    caption: str,
+    first_header: str,
+) -> list[Figure]:
+    figs = []
+    for page_title, body, mask, groups in pages:
+        fig = _new_figure()
+        fig.text(0.03, 0.95, page_title, fontsize=13, weight="bold")
+        y = 0.91
+        for ln in _wrap(caption, 170):
+            fig.text(0.03, y, ln, fontsize=8)
+            y -= 0.022
+        ncols = sum(len(c) for _, c in groups)
+        edges = _col_edges(ncols)
+        header1 = [("", 1)] + [(MODEL_LABELS.get(m, m), len(c)) for m, c in groups]
+        header2 = [(first_header, 1)] + [(column_label(c), 1) for _, cs in groups for c in cs]
+        fs = 8.0 if ncols <= 8 else 7.0 if ncols <= 11 else 6.0
+        _draw_grid(fig, top=y - 0.02, col_x=edges, header_rows=[header1, header2], body=body,
+                   bold=mask, fontsize=fs, row_h=min(0.038, (y - 0.06) / (len(body) + 3)))
+        figs.append(fig)
+    return figs
+
+
+def _fmt_value(v: Any) -> str:
+    if isinstance(v, bool) or v is None:
+        return str(v)
+    if isinstance(v, float | np.floating):
+        f = float(v)
+        return "nan" if not math.isfinite(f) else f"{f:.6g}"
+    return str(v)
+
+
+def flatten_for_text(obj: Any, prefix: str = "") -> list[str]:
+    """``key.path: value`` lines of a nested dict/list (dicts of scalars on one line; list
+    items of dicts labelled by their ``trial``/``id``/``name`` key when present)."""
+    lines: list[str] = []
+    scalar = (str, int, float, bool, type(None), np.floating, np.integer)
+    if isinstance(obj, Mapping):
+        if obj and all(isinstance(v, scalar) for v in obj.values()) and len(obj) <= 8 and prefix:
+            return [f"{prefix}: " + ", ".join(f"{k}={_fmt_value(v)}" for k, v in obj.items())]
+        for k, v in obj.items():
+            lines += flatten_for_text(v, f"{prefix}.{k}" if prefix else str(k))
+        return lines or [f"{prefix}: {{}}"]
+    if isinstance(obj, list | tuple):
+        if all(isinstance(v, scalar) for v in obj):
+            return [f"{prefix}: " + ", ".join(_fmt_value(v) for v in obj)]
+        for i, v in enumerate(obj):
+            label: Any = i
+            if isinstance(v, Mapping):
+                for key in ("trial", "id", "name"):
+                    if key in v and isinstance(v[key], str | int):
+                        label = v[key]
+                        v = {k: x for k, x in v.items() if k != key}
+                        break
+            lines += flatten_for_text(v, f"{prefix}[{label}]")
+        return lines
+    return [f"{prefix}: {_fmt_value(obj)}"]
+
+
+def _text_pages(title: str, lines: Sequence[str], *, per_page: int = 52,
+                head: Sequence[str] = ()) -> list[Figure]:
+    wrapped: list[str] = []
+    for ln in lines:
+        parts = _wrap(ln, 150)
+        wrapped += [parts[0]] + ["    " + p for p in parts[1:]]
+    chunks = [wrapped[i:i + per_page] for i in range(0, len(wrapped), per_page)] or [[]]
+    figs = []
+    for k, chunk in enumerate(chunks):
+        fig = _new_figure()
+        t = title if len(chunks) == 1 else f"{title} ({k + 1}/{len(chunks)})"
+        fig.text(0.03, 0.95, t, fontsize=14 if k == 0 and head else 13, weight="bold")
+        y = 0.91
+        if k == 0:
+            for h in head:
+                fig.text(0.03, y, h, fontsize=10)
+                y -= 0.03
+            y -= 0.01 if head else 0.0
+        step = min(0.016, (y - 0.03) / max(len(chunk), 1))
+        for ln in chunk:
+            fig.text(0.03, y, ln, fontsize=7.5, family="monospace")
+            y -= step
+        figs.append(fig)
+    return figs
+
+
+def improvements_rows(improvements: pd.DataFrame) -> list[list[str]]:
+    """Body rows of the improvements page: sensor, fusion, raw camera, totals, improvement."""
+    need = ("sensor_model", "variant", "placement_deg", "raw_total_mm", "fused_total_mm",
+            "improvement_pct")
+    missing = [c for c in need if c not in improvements.columns]
+    if missing:
+        raise KinectEvalError(f"improvements table lacks column(s) {', '.join(missing)}")
+    recs: list[dict[str, Any]] = [
+        {str(k): v for k, v in r.items()} for r in improvements.to_dict("records")
+    ]
+    order = model_order(str(r["sensor_model"]) for r in recs)
+
+    def key(r: dict[str, Any]) -> tuple[Any, ...]:
+        from kinect_eval.comparison import column_order_key
+
+        p = float(r["placement_deg"])
+        return (order.index(str(r["sensor_model"])), column_order_key(f"fusion_{r['variant']}"),
+                column_order_key(f"raw_{side_key(p)}") if math.isfinite(p) else (9,))
+
+    out = []
+    for r in sorted(recs, key=key):
+        p = float(r["placement_deg"])
+        cam = column_label(f"raw_{side_key(p)}") if math.isfinite(p) else "–"
+        out.append([MODEL_LABELS.get(str(r["sensor_model"]), str(r["sensor_model"])),
+                    column_label(f"fusion_{r['variant']}"), cam,
+                    f"{float(r['raw_total_mm']):.1f}", f"{float(r['fused_total_mm']):.1f}",
+                    f"{float(r['improvement_pct']):.1f} %"])
+    return out
+
+
+def _improvements_figure(improvements: pd.DataFrame) -> Figure:
+    fig = _new_figure()
+    fig.text(0.03, 0.95, "Improvement of the fused total over each raw camera", fontsize=13,
+             weight="bold")
+    fig.text(0.03, 0.91, "improvement = (raw total − fused total) / raw total · 100 "
+             "(totals: mean over the 15 joints of Table 2, mm)", fontsize=8)
+    body = improvements_rows(improvements)
+    edges = [0.03, 0.22, 0.40, 0.52, 0.66, 0.80, 0.95]
+    header = [("Sensor", 1), ("Fusion", 1), ("Raw camera", 1), ("Raw total [mm]", 1),
+              ("Fused total [mm]", 1), ("Improvement", 1)]
+    _draw_grid(fig, top=0.85, col_x=edges, header_rows=[header], body=body,
+               row_h=min(0.038, 0.78 / (len(body) + 2)), fontsize=9)
+    return fig
+
+
+def _image_figure(png: Path) -> Figure:
+    mpl = _mpl()
+    if not png.is_file():
+        raise InputFileError(png, "figure for the report not found")
+    img = mpl.image.imread(str(png))
+    fig = _new_figure()
+    ax = fig.add_axes((0.02, 0.02, 0.96, 0.9))
+    ax.imshow(img)
+    ax.set_axis_off()
+    fig.text(0.03, 0.95, png.stem.replace("_", " "), fontsize=12, weight="bold")
+    return fig
+
+
+TABLE2_CAPTION = (
+    "Table 2 (as in the paper): joint-centre position error, Euclidean distance to the reference "
+    "joint centre, mean ± SD [mm] over all analysed frames, for the raw cameras at each placement "
+    "and the fusion variants. Bold: the best accuracy of each row per sensor among the fusion "
+    "variants and the side cameras (the facing camera 0° excluded)."
+)
+TABLE3_CAPTION = (
+    "Table 3 (as in the paper): absolute error of the segment lengths against the reference, "
+    "mean ± SD [mm] over all analysed frames; 'raw (all)' pools the raw data of every placement. "
+    "Bold: the best of each row per sensor (the facing camera 0° excluded)."
+)
+LENGTH_SD_CAPTION = (
+    "SD of each segment length over time [mm] (the stability the filter's constraint aims at). "
+    "Bold: the smallest of each row per sensor (the facing camera 0° excluded)."
+)
+
+
+def write_report_pdf(
+    path: str | Path,
+    *,
+    table2: pd.DataFrame,
+    table3: pd.DataFrame,
+    improvements: pd.DataFrame,
+    figure_pngs: Sequence[str | Path],
+    summary: Mapping[str, Any],
+    parameters: Mapping[str, Any],
+    versions: Mapping[str, Any],
+) -> None:
+    """One multi-page PDF: session summary, Tables 2 and 3 laid out like the paper (and the
+    segment-length SD over time when ``table3`` has ``length_sd_mm``), the improvements, one page
+    per figure, the parameters and the versions. Written atomically."""
+    mpl = _mpl()
+    from matplotlib.backends.backend_pdf import PdfPages
+
+    t2 = cell_map(table2, "joint")
+    t3 = cell_map(table3, "segment")
+    figs: list[Figure] = []
+    tool = versions.get("kinect_eval", "")
+    head = [f"Session: {summary.get('session', '?')}",
+            f"kinect-eval {tool}".rstrip(),
+            "Evaluation of Kinect skeletons against motion capture and their fusion "
+            "(reproducing Colombel et al. 2020)"]
+    figs += _text_pages("kinect-eval report", flatten_for_text(dict(summary)), head=head)
+    figs += _table_figures(
+        paper_table_pages(t2, [*RETAINED_JOINTS, "total"], title="Table 2: joint-centre error"),
+        TABLE2_CAPTION, "Joint")
+    figs += _table_figures(
+        paper_table_pages(t3, [*SEGMENTS, "total"], title="Table 3: segment-length error"),
+        TABLE3_CAPTION, "Segment")
+    if "length_sd_mm" in table3.columns:
+        tsd = cell_map(table3, "segment", value_col="length_sd_mm", sd_col=None)
+        figs += _table_figures(
+            paper_table_pages(tsd, [*SEGMENTS, "total"], title="Segment-length SD over time"),
+            LENGTH_SD_CAPTION, "Segment")
+    figs.append(_improvements_figure(improvements))
+    figs += [_image_figure(Path(p)) for p in figure_pngs]
+    figs += _text_pages("Parameters", flatten_for_text(dict(parameters)))
+    figs += _text_pages("Versions", flatten_for_text(dict(versions)))
+    with mpl.rc_context(_RC), atomic_path(path) as tmp:
+        with PdfPages(tmp, metadata=_PDF_META) as pdf:
+            for fig in figs:
+                pdf.savefig(fig)
