@@ -141,6 +141,19 @@ def test_estimate_offset_recovers_known_offset_within_a_frame(rng, offset):
     assert est.quality > 0.8
 
 
+def test_estimate_offset_sub_frame_refinement(rng):
+    """Both at 30 Hz, the camera sampling 12.3 ms after the reference's instants: the
+    parabolic refinement recovers the offset to a tenth of a frame, not to the nearest frame."""
+    t = np.arange(0.0, 20.0, 1 / 30)
+    p = _smooth_motion(rng, t)
+    tc = np.arange(1.0, 19.0, 1 / 30) + 0.0123
+    pc = np.stack([np.stack([np.interp(tc, t, p[:, j, c]) for c in range(3)], axis=-1)
+                   for j in range(3)], axis=1)
+    est = estimate_offset(t, motion_signal(p, NAMES, t), tc + 0.3, motion_signal(pc, NAMES, tc))
+    assert est.trustworthy, est.reason
+    assert abs(est.offset_s - 0.3) < 0.1 / 30
+
+
 def test_estimate_offset_between_recordings(rng):
     offset = 0.777
     t_ref, p_ref, t_cam, p_cam = _two_clocks(rng, offset, noise_m=0.01)
