@@ -62,7 +62,7 @@ def load_layout(name: str) -> JointLayout:
         joints=tuple(d["joints"]),
         canonical=dict(d["canonical"]),
         units=d["units"],
-        axes=tuple(d["axes"]),  # type: ignore[arg-type]
+        axes=(d["axes"][0], d["axes"][1], d["axes"][2]),
         state_kind=d["state_kind"],
         state_levels=tuple(d["state_levels"]),
         tracked_min=int(d["tracked_min"]),
