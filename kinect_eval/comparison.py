@@ -231,6 +231,8 @@ class _Diff:
     fitted: bool
     d_mean: float
     d_sd: float
+    reproduced: str
+    published: str
 
 
 def _fmt_pub(cell: tuple[float, float]) -> str:
@@ -255,6 +257,11 @@ def _column_section(
     status = ("FITTED (raw: the simulator's sensor models were fitted to this column)" if fitted
               else "PREDICTION (fused: nothing was fitted to this column)")
     lines = [f"### {MODEL_LABELS.get(model, model)}, {column_label(col)}: {status}", ""]
+    n_lost = sum(1 for r in rows if pub_cell.get(r) is None)
+    if n_lost:
+        note = (note + " " if note else "") + (
+            f"The paper lost {n_lost} of these {len(rows)} cells in text extraction; only the "
+            "cells with a published value are compared.")
     if note:
         lines += [note, ""]
     name = "Joint" if table == "table2" else "Segment"
@@ -271,7 +278,7 @@ def _column_section(
             lines.append(f"| {row_label(r)} | {rep_s} | {_fmt_pub(pub)} | – | – |")
             continue
         dm, ds = rep[0] - pub[0], rep[1] - pub[1]
-        diffs.append(_Diff(table, model, col, r, fitted, dm, ds))
+        diffs.append(_Diff(table, model, col, r, fitted, dm, ds, rep_s, _fmt_pub(pub)))
         lines.append(f"| {row_label(r)} | {rep_s} | {_fmt_pub(pub)} | {_signed(dm)} | "
                      f"{_signed(ds)} |")
     return lines + [""]
@@ -352,6 +359,16 @@ def comparison_markdown(
         "",
     ]
     out += _summary_lines(diffs, impr_facts, t2, published)
+    out += ["", "Totals (the `total` rows):", "",
+            "| Table | Sensor | Column | Status | Reproduced | Published | Δ mean | Δ SD |",
+            "|---|---|---|---|---:|---:|---:|---:|"]
+    for d in diffs:
+        if d.row != "total":
+            continue
+        out.append(f"| {d.table[-1]} | {MODEL_LABELS.get(d.model, d.model)} | "
+                   f"{column_label(d.column)} | {'FITTED' if d.fitted else 'PREDICTION'} | "
+                   f"{d.reproduced} | {d.published} | {_signed(d.d_mean)} | "
+                   f"{_signed(d.d_sd)} |")
     out += ["", "## Table 2: joint-centre position error [mm]", "", *body2]
     out += ["## Table 3: segment-length absolute error [mm]", "", *body3]
     out += ["## Improvements of the fused total over each raw side camera [%]", "", *impr_lines]
@@ -399,7 +416,7 @@ def _improvements_section(
     keys.sort(key=lambda k: (model_order([k[0], *SENSOR_MODELS]).index(k[0]),
                              column_order_key(f"fusion_{k[1]}"),
                              column_order_key(f"raw_{k[2]}")))
-    lines = ["| Sensor | Fusion | Raw side camera | Raw total | Fused total | Reproduced | "
+    lines = ["| Sensor | Fusion | Raw camera | Raw total | Fused total | Reproduced | "
              "Published | Δ |", "|---|---|---|---:|---:|---:|---:|---:|"]
     facts: list[_ImprFact] = []
     for model, variant, side in keys:

@@ -125,6 +125,8 @@ def test_improvements_and_summary(pub):
     assert "FITTED cells 5.0 mm over 81 cells, PREDICTED cells 3.0 mm over 64 cells" in summary
     assert "FITTED cells 5.0 mm over 30 cells, PREDICTED cells 3.0 mm over 60 cells" in summary
     assert "The paper: 8 of 8 improvements positive. The reproduction: 8 of 8." in summary
+    assert "| 2 | Kinect 2 | −80° | FITTED | 129.0 ± 56.0 | 124 ± 54 | +5.0 | +2.0 |" in summary
+    assert "| 3 | Kinect 3 (Azure) | Fusion !H | PREDICTION | 17.0 ± 6.0 | 20 ± 4 |" in summary
     assert "Kinect 2: the better fusion is Fusion H" in summary
     assert "as in the paper" in summary
     assert ("| Kinect 2 | Fusion H_gate | −80° | 100.0 | 120.0 | -20.0 % | not in the paper |"
