@@ -209,3 +209,18 @@ def test_missing_column_is_a_clear_error(pub):
 
     with pytest.raises(KinectEvalError, match="lacks column"):
         comparison_markdown(pd.DataFrame({"joint": []}), _rows(pub, 3), _improvements(pub), pub)
+
+
+def test_tables_read_back_from_csv(pub, tmp_path):
+    """The tables as the pipeline writes them (blank variants become NaN on reading)."""
+    t2, t3, impr = _rows(pub, 2), _rows(pub, 3), _improvements(pub)
+    impr = pd.concat([impr, pd.DataFrame([{
+        "sensor_model": "kinect2", "variant": "H", "placement_deg": 0.0, "raw_total_mm": 87.0,
+        "fused_total_mm": 103.0, "improvement_pct": -18.39}])])
+    for name, df in (("t2", t2), ("t3", t3), ("i", impr)):
+        df.to_csv(tmp_path / f"{name}.csv", index=False, float_format="%.3f")
+    back = [pd.read_csv(tmp_path / f"{n}.csv") for n in ("t2", "t3", "i")]
+    assert back[0]["variant"].isna().any()
+    assert comparison_markdown(*back, pub) == comparison_markdown(t2, t3, impr, pub)
+    md = comparison_markdown(*back, pub)
+    assert "| Kinect 2 | Fusion H | 0° | 87.0 | 103.0 | -18.4 % | not in the paper | – |" in md
