@@ -35,6 +35,8 @@ from kinect_eval.io.kinect2_csv import (
     check_order,
     check_skeleton,
     check_time,
+    clean_positions,
+    integer_column,
     numeric_block,
     numeric_column,
     pick_body,
@@ -148,12 +150,7 @@ def load_azure_csv(
     layout = layout_for(p, joints, sdk_version)
     has_state = n_c == len(joints) and layout.state_kind != "none"
 
-    bodies_f = numeric_column(p, table, 1)
-    bad = np.flatnonzero(~np.isfinite(bodies_f) | (bodies_f != np.round(bodies_f)))
-    if bad.size:
-        k = int(bad[0])
-        raise InputFileError(p, f"invalid body_idx {table.rows[k][1]!r} at line {table.lines[k]}")
-    bodies = bodies_f.astype(np.int64)
+    bodies = integer_column(p, table, 1)
     notes: list[str] = []
     empty = bodies == -1
     if empty.any():
@@ -179,7 +176,7 @@ def load_azure_csv(
     xyz_file = numeric_block(p, sub, [cols[(j, a)] for j in joints for a in "xyz"])
     xyz = np.full((len(sel), layout.n_joints, 3), np.nan)
     xyz[:, order, :] = xyz_file.reshape(len(sel), len(joints), 3) * scale
-    xyz[~np.isfinite(xyz).all(axis=2)] = np.nan
+    xyz = clean_positions(xyz, notes)
     state = np.full((len(sel), layout.n_joints), -1, dtype=np.int8)
     if has_state:
         conf = numeric_block(p, sub, [cols[(j, "c")] for j in joints])
@@ -313,7 +310,7 @@ def load_azure_json(
     unit_name, scale = units_scale(p, units, "mm")
     xyz = np.full((len(sel), layout.n_joints, 3), np.nan)
     xyz[:, order, :] = np.stack([blocks[i] for i in sel]) * scale
-    xyz[~np.isfinite(xyz).all(axis=2)] = np.nan
+    xyz = clean_positions(xyz, notes)
     notes.append("offline_processor JSON carries no confidence: state unknown (-1)")
     check_skeleton(p, layout, xyz, unit_name)
     return SkeletonRecording(

@@ -111,14 +111,20 @@ def _precheck_header(path: Path, data: bytes) -> None:
     endian = ">" if proc == 86 else "<"
     n_points, n_analog, first, last = struct.unpack(endian + "HHHH", data[2:10])
     data_start = struct.unpack(endian + "H", data[16:18])[0]
+    # sign of POINT scale factor (header words 7-8): negative = float data, 4 bytes a value
+    if proc == 85:  # DEC float: sign bit is the top bit of the first 16-bit word
+        negative = bool(data[13] & 0x80)
+    else:
+        negative = struct.unpack(endian + "f", data[12:16])[0] < 0
+    width = 4 if negative else 2
     n_frames = int(last) - int(first) + 1
-    if n_frames > 0 and data_start >= 1 and last < 65535:
-        min_bytes = (data_start - 1) * 512 + n_frames * (4 * n_points + n_analog) * 2
-        if len(data) < min_bytes:
+    if n_frames > 0 and data_start >= 1:
+        need = (data_start - 1) * 512 + n_frames * (4 * n_points + n_analog) * width
+        if len(data) < need:
             raise InputFileError(
                 path,
                 f"truncated C3D: header announces {n_frames} frames of {n_points} points, "
-                f"the file holds {len(data)} bytes (at least {min_bytes} needed)",
+                f"the file holds {len(data)} bytes of the {need} needed",
             )
 
 

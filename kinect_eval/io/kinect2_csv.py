@@ -126,6 +126,31 @@ def numeric_block(path: Path, table: TextTable, cols: Sequence[int]) -> np.ndarr
         raise
 
 
+def integer_column(path: Path, table: TextTable, col: int) -> np.ndarray:
+    """Column ``col`` as int64, exactly (Kinect 2 tracking ids are 64-bit: no float detour)."""
+    out = np.empty(len(table.rows), dtype=np.int64)
+    for k, r in enumerate(table.rows):
+        c = r[col]
+        try:
+            out[k] = int(c)
+        except ValueError:
+            try:
+                f = float(c)
+            except ValueError:
+                f = float("nan")
+            if not (np.isfinite(f) and f == int(f)):
+                raise InputFileError(
+                    path, f"invalid {table.header[col]} {c!r} at line {table.lines[k]} "
+                          "(expected an integer)"
+                ) from None
+            out[k] = int(f)
+        except OverflowError:
+            raise InputFileError(
+                path, f"{table.header[col]} {c!r} out of range at line {table.lines[k]}"
+            ) from None
+    return out
+
+
 # --------------------------------------------------------------------------- shared checks
 def pick_body(
     path: Path, body_ids: np.ndarray, body_id: int | None
@@ -203,6 +228,17 @@ def check_skeleton(
             f"units cannot be right: read as {units!r} the subject is {tall:.3g} m from head "
             "to feet (expected 1-2.5 m for a standing adult); pass units to override",
         )
+
+
+def clean_positions(xyz: np.ndarray, notes: list[str]) -> np.ndarray:
+    """NaN for any joint sample with a non-finite coordinate or exactly at ``(0, 0, 0)`` (the
+    camera's own origin: no measurement); the count of the latter goes to ``notes``."""
+    out = np.array(xyz, dtype=float)
+    zero = np.all(out == 0.0, axis=2)
+    out[~np.isfinite(out).all(axis=2) | zero] = np.nan
+    if zero.any():
+        notes.append(f"{int(zero.sum())} joint samples at exactly (0, 0, 0) read as missing")
+    return out
 
 
 def units_scale(path: Path, units: str | None, default: str) -> tuple[str, float]:
@@ -283,12 +319,7 @@ def load_kinect2_csv(
     unit_name, scale = units_scale(p, units, "m")
 
     time_all = numeric_column(p, table, index["time_s"])
-    bodies_f = numeric_column(p, table, index["body_id"])
-    if not np.all(np.isfinite(bodies_f)) or np.any(bodies_f != np.round(bodies_f)):
-        k = int(np.flatnonzero(~np.isfinite(bodies_f) | (bodies_f != np.round(bodies_f)))[0])
-        raise InputFileError(p, f"invalid body_id {table.rows[k][index['body_id']]!r} at line "
-                             f"{table.lines[k]}")
-    bodies = bodies_f.astype(np.int64)
+    bodies = integer_column(p, table, index["body_id"])
     check_order(p, time_all, table.lines)
     chosen, notes = pick_body(p, bodies, body_id)
     sel = np.flatnonzero(bodies == chosen)
@@ -298,7 +329,7 @@ def load_kinect2_csv(
     check_time(p, t, sub.lines, f"time_s of body {chosen}")
     cols = [index[f"{j}_{a}"] for j in layout.joints for a in "xyz"]
     xyz = numeric_block(p, sub, cols).reshape(len(sel), layout.n_joints, 3) * scale
-    xyz[~np.isfinite(xyz).all(axis=2)] = np.nan
+    xyz = clean_positions(xyz, notes)
     if has_state:
         state = np.stack([_parse_state(p, sub, index[c]) for c in state_cols], axis=1)
     else:
