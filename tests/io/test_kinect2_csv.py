@@ -42,7 +42,9 @@ def test_round_trip_two_bodies(tmp_path: Path, rng: np.random.Generator) -> None
     write_kinect2_csv(f, [a, b])
     lines = _lines(f)
     assert lines[0] == MAGIC and lines[1] == "# sdk_version=2.0"
-    assert lines[2].startswith("time_s,body_id,SpineBase_x,SpineBase_y,SpineBase_z,SpineBase_state,")
+    assert lines[2].startswith(
+        "time_s,body_id,SpineBase_x,SpineBase_y,SpineBase_z,SpineBase_state,SpineMid_x,"
+    )
     assert len(lines) == 3 + 52
     r = load_kinect2_csv(f)
     assert r.body_id == 7 and r.n_frames == 40 and r.sensor_model == "kinect2"
