@@ -532,3 +532,25 @@ def test_fallback_matches_vicon_plugin_gait(real_data):
         for mine, vicon in ((knee, "FEO"), (ankle, "TIO"), (elbow, "HUO")):
             d = np.linalg.norm(mine - g(f"{s}{vicon}"), axis=1)
             assert np.nanmax(d) < 1e-5, (s, vicon, np.nanmax(d))  # 0.01 mm (float32 file)
+
+
+def test_real_gaps_give_nan_exactly_there(real_data):
+    from kinect_eval.io.c3d import load_c3d
+
+    rec = load_c3d(real_data / "kineticstoolkit" / "kinematics_tennis_serve_nan.c3d",
+                   subject="Derrick")
+    ms = load_marker_set("plugin_gait")
+    jc = reference_joint_centres(rec, ms)
+
+    def gone(*landmarks: str) -> np.ndarray:
+        return np.any([~np.isfinite(rec.marker(ms.labels[k])).all(axis=1) for k in landmarks],
+                      axis=0)
+
+    assert gone("acromion_r").any()  # the file's gaps are on RSHO
+    for joint in REFERENCE_JOINTS:
+        exp = gone(*DEPENDS_PLAIN[joint].split())
+        np.testing.assert_array_equal(np.isnan(jc.joint(joint)).any(axis=1), exp, joint)
+    assert np.isnan(jc.joint("elbow_l")).any() and not np.isnan(jc.joint("knee_l")).any()
+    filled = reference_joint_centres(rec, ms, fill_gaps_max_s=0.1)
+    assert np.isnan(filled.positions_m).sum() < np.isnan(jc.positions_m).sum()
+    assert any(note.startswith("gap filling") for note in filled.notes)
