@@ -192,7 +192,7 @@ def load_azure_csv(
         notes.append("no confidence columns: state unknown (-1)")
     if units is not None and unit_name != "mm":
         notes.append(f"units {unit_name!r} used instead of the file's mm")
-    check_skeleton(p, layout, xyz, unit_name)
+    check_skeleton(p, layout, xyz, unit_name, notes)
     return SkeletonRecording(
         sensor_model="azure_kinect",
         layout=layout,
@@ -312,7 +312,7 @@ def load_azure_json(
     xyz[:, order, :] = np.stack([blocks[i] for i in sel]) * scale
     xyz = clean_positions(xyz, notes)
     notes.append("offline_processor JSON carries no confidence: state unknown (-1)")
-    check_skeleton(p, layout, xyz, unit_name)
+    check_skeleton(p, layout, xyz, unit_name, notes)
     return SkeletonRecording(
         sensor_model="azure_kinect",
         layout=layout,

@@ -143,9 +143,11 @@ def _standing_height_check(
 ) -> None:
     """Reject impossible units: the subject's vertical marker extent must be 1-2.5 m.
 
-    The vertical axis is taken as the axis with the largest median per-frame extent. The
-    strict 1-2.5 m range applies when head and foot markers are present; otherwise only a
-    loose 0.3-4 m range (catching factor-10 unit errors) on frames with at least 8 markers.
+    Per frame with at least 8 valid markers, the extent of the markers along each axis; the
+    vertical axis is the one with the largest median extent, and the height is the 95th
+    percentile over frames of the extent along it (robust to squats and to a few bad frames).
+    The strict 1-2.5 m range applies when head and foot markers are present; otherwise only a
+    loose 0.3-4 m range (which still catches factor-10 unit errors).
     """
     ok = np.isfinite(pos).all(axis=2)
     frames = ok.sum(axis=1) >= 8
@@ -153,22 +155,17 @@ def _standing_height_check(
         return
     p = pos[frames]
     ext = np.nanmax(p, axis=1) - np.nanmin(p, axis=1)  # (n, 3)
-    med = np.median(ext, axis=0)
-    axis = int(np.argmax(med))
+    axis = int(np.argmax(np.median(ext, axis=0)))
+    h = float(np.percentile(ext[:, axis], 95))
     has_head = any(m in labels for m in _HEAD_MARKERS)
     has_foot = any(m in labels for m in _FOOT_MARKERS)
-    if has_head and has_foot:
-        h = float(med[axis])
-        lo, hi = 1.0, 2.5
-    else:
-        h = float(med[axis])
-        lo, hi = 0.3, 4.0
+    lo, hi = (1.0, 2.5) if has_head and has_foot else (0.3, 4.0)
     if not (lo <= h <= hi):
         who = f"subject {subject!r}" if subject else "the subject"
         raise InputFileError(
             path,
-            f"units cannot be right: POINT:UNITS {units!r} makes {who} {h:.3g} m tall "
-            f"(markers' median vertical extent; expected {lo:g}-{hi:g} m); "
+            f"units cannot be right: read as {units!r}, {who} is {h:.3g} m tall "
+            f"(markers' vertical extent; expected {lo:g}-{hi:g} m); "
             "pass the correct units to override",
         )
 

@@ -192,9 +192,13 @@ def check_time(path: Path, time_s: np.ndarray, lines: Sequence[int], what: str) 
 
 
 def check_skeleton(
-    path: Path, layout: JointLayout, positions_m: np.ndarray, units: str
+    path: Path, layout: JointLayout, positions_m: np.ndarray, units: str,
+    notes: list[str] | None = None,
 ) -> None:
     """Reject a joint NaN in every frame and impossible units.
+
+    A joint mapped onto a canonical name that is NaN in every frame is an error; an unmapped
+    one (hand tips, thumbs, face points) is only noted in ``notes``.
 
     Standing height: per frame the distance from the head joint to the mean of the feet
     (ankles when feet are missing); its 95th percentile over frames must be 1-2.5 m (the head
@@ -202,11 +206,15 @@ def check_skeleton(
     while a factor-10 unit error is not). Skipped when no frame has head and feet.
     """
     finite = np.isfinite(positions_m).all(axis=2)
+    mapped = set(layout.canonical.values())
     never = [layout.joints[j] for j in range(layout.n_joints) if not finite[:, j].any()]
-    if never:
+    bad = [n for n in never if n in mapped]
+    if bad:
         raise InputFileError(
-            path, f"joint {', '.join(never)} is missing (NaN) in every frame"
+            path, f"joint {', '.join(bad)} is missing (NaN) in every frame"
         )
+    if never and notes is not None:
+        notes.append(f"joints never measured (not used downstream): {', '.join(never)}")
     head = layout.canonical_index("head")
     if head is None:
         return
@@ -337,7 +345,7 @@ def load_kinect2_csv(
         notes.append("no _state columns: tracking state unknown (-1)")
     if units is not None and unit_name != "m":
         notes.append(f"units {unit_name!r} used instead of the layout's metres")
-    check_skeleton(p, layout, xyz, unit_name)
+    check_skeleton(p, layout, xyz, unit_name, notes)
     return SkeletonRecording(
         sensor_model="kinect2",
         layout=layout,
@@ -353,19 +361,11 @@ def load_kinect2_csv(
 
 
 def check_order(path: Path, time_all: np.ndarray, lines: Sequence[int]) -> None:
-    """Rows of several bodies share a time stamp; across rows time may not go back."""
+    """Every row needs a finite time stamp. Order is checked per body (:func:`check_time`):
+    rows of several bodies may share a time stamp or come grouped body by body."""
     bad = np.flatnonzero(~np.isfinite(time_all))
     if bad.size:
         raise InputFileError(path, f"missing or non-finite time stamp at line {lines[bad[0]]}")
-    d = np.diff(time_all)
-    bad = np.flatnonzero(d < 0)
-    if bad.size:
-        k = int(bad[0])
-        raise InputFileError(
-            path,
-            f"non-increasing time stamps: line {lines[k + 1]} has {time_all[k + 1]:.6g} s "
-            f"after {time_all[k]:.6g} s at line {lines[k]}",
-        )
 
 
 def _as_list(

@@ -234,6 +234,32 @@ def test_reject_impossible_units(tmp_path: Path, rng: np.random.Generator) -> No
     assert 1.6 < np.nanmax(r.positions_m[..., 2]) < 1.9
 
 
+def test_reject_impossible_units_without_named_markers(
+    tmp_path: Path, rng: np.random.Generator
+) -> None:
+    labels = tuple(f"M{i}" for i in range(10))
+    f = tmp_path / "u2.c3d"
+    write_c3d(f, labels, standing(rng, labels=labels) * 1000.0, 100.0, units="m")  # mm numbers
+    with pytest.raises(InputFileError) as ei:
+        load_c3d(f)
+    assert "units" in _msg(ei, f)
+
+
+def test_reject_unknown_units(tmp_path: Path, rng: np.random.Generator) -> None:
+    import ezc3d
+
+    f = tmp_path / "in.c3d"
+    write_c3d(f, PIG, standing(rng), 100.0)
+    c = ezc3d.c3d(str(f))
+    c["parameters"]["POINT"]["UNITS"]["value"] = ["inch"]
+    c.write(str(f))
+    with pytest.raises(InputFileError) as ei:
+        load_c3d(f)
+    msg = _msg(ei, f)
+    assert "'inch'" in msg and "POINT:UNITS" in msg
+    assert load_c3d(f, units="mm").n_frames == 30
+
+
 def test_reject_missing_file(tmp_path: Path) -> None:
     f = tmp_path / "nope.c3d"
     with pytest.raises(InputFileError) as ei:

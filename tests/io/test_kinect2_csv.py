@@ -60,6 +60,17 @@ def test_round_trip_two_bodies(tmp_path: Path, rng: np.random.Generator) -> None
     assert rb.n_frames == 12 and np.allclose(rb.positions_m, b.positions_m, atol=1e-8)
 
 
+def test_rows_grouped_by_body(tmp_path: Path, rng: np.random.Generator) -> None:
+    a, b = person(rng, n=10, body_id=1), person(rng, n=6, body_id=2)
+    f = tmp_path / "g.csv"
+    write_kinect2_csv(f, [a, b])
+    lines = _lines(f)
+    rows = sorted(lines[3:], key=lambda ln: int(ln.split(",")[1]))  # body 1 block, body 2 block
+    f.write_text("\n".join(lines[:3] + rows) + "\n")
+    r = load_kinect2_csv(f, body_id=2)
+    assert np.allclose(r.positions_m, b.positions_m, atol=1e-8)
+
+
 def test_tie_goes_to_lowest_id(tmp_path: Path, rng: np.random.Generator) -> None:
     f = tmp_path / "tie.csv"
     write_kinect2_csv(f, [person(rng, n=10, body_id=9), person(rng, n=10, body_id=4)])
@@ -211,6 +222,16 @@ def test_reject_joint_nan_everywhere(tmp_path: Path, rng: np.random.Generator) -
     f = tmp_path / "n.csv"
     write_kinect2_csv(f, rec)
     _reject(f, "WristLeft", "every frame")
+
+
+def test_unmapped_joint_missing_is_only_noted(tmp_path: Path, rng: np.random.Generator) -> None:
+    rec = person(rng)
+    rec.positions_m[:, LAYOUT.index_of("ThumbLeft")] = np.nan
+    f = tmp_path / "thumb.csv"
+    write_kinect2_csv(f, rec)
+    r = load_kinect2_csv(f)
+    assert np.isnan(r.positions_m[:, LAYOUT.index_of("ThumbLeft")]).all()
+    assert any("ThumbLeft" in n for n in r.notes)
 
 
 def test_reject_impossible_units(tmp_path: Path, rng: np.random.Generator) -> None:
