@@ -116,8 +116,9 @@ def figure4_segment_lengths(
         ser = df.loc[df["sensor_model"] == m, "series"].astype(str).unique()
         boxes += [(m, s) for s in _series_order(list(ser))]
     others = sorted({s for _, s in boxes if s not in ("raw", "H", "noH")})
-    segs = [s for s in SEGMENTS if s in set(df["segment"].astype(str))]
-    segs += sorted(set(df["segment"].astype(str)) - set(segs))
+    present = {str(s) for s in df["segment"].unique()}
+    segs = [s for s in SEGMENTS if s in present]
+    segs += sorted(present - set(segs))
 
     fig = _new_figure((16.0, 8.0))
     if not segs or not boxes:
@@ -139,6 +140,12 @@ def figure4_segment_lengths(
                 for patch, j in zip(bp["boxes"], pos, strict=True):
                     m, s = boxes[j]
                     patch.set_facecolor(series_colour(m, s, others))
+                # keep the boxes readable: far outliers (beyond 0.6 x the whisker span) are
+                # left outside the axes
+                ends = np.concatenate([w.get_ydata() for w in bp["whiskers"]])
+                lo, hi = float(np.min(ends)), float(np.max(ends))
+                span = max(hi - lo, 1e-3)
+                ax.set_ylim(lo - 0.6 * span, hi + 0.6 * span)
             ax.set_xlim(-0.6, len(boxes) - 0.4)
             ax.set_xticks([])
             ax.set_title(row_label(seg), fontsize=9)
@@ -152,7 +159,8 @@ def figure4_segment_lengths(
                    for m, s in boxes]
         fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), 6), fontsize=8,
                    frameon=False)
-        fig.suptitle("Segment lengths over all trials, raw and filtered (cf. paper Fig. 4)")
+        fig.suptitle("Segment lengths over all trials, raw and filtered (cf. paper Fig. 4); "
+                     "whiskers 1.5 IQR, far outliers beyond the axes")
         fig.subplots_adjust(left=0.05, right=0.99, top=0.9, bottom=0.1, wspace=0.45,
                             hspace=0.3)
     _save_pdf_png(fig, pdf_path, png_path)
