@@ -320,6 +320,19 @@ def paper_table_pages(
     return pages
 
 
+def paper_table3_columns(
+    cells: Mapping[str, Mapping[str, Mapping[str, Stat]]],
+) -> dict[str, dict[str, Mapping[str, Stat]]]:
+    """Table 3 as the paper lays it out: when a sensor model has raw rows pooled over the
+    placements (column ``raw``), its per-placement raw columns are left out (they stay in the
+    CSV)."""
+    out: dict[str, dict[str, Mapping[str, Stat]]] = {}
+    for model, cols in cells.items():
+        pooled = "raw" in cols
+        out[model] = {c: v for c, v in cols.items() if not (pooled and c.startswith("raw_"))}
+    return out
+
+
 def _table_figures(
     pages: list[tuple[str, list[list[str]], list[list[bool]], list[tuple[str, list[str]]]]],
     caption: str,
@@ -499,7 +512,7 @@ def write_report_pdf(
     from matplotlib.backends.backend_pdf import PdfPages
 
     t2 = cell_map(table2, "joint")
-    t3 = cell_map(table3, "segment")
+    t3 = paper_table3_columns(cell_map(table3, "segment"))
     figs: list[Figure] = []
     tool = versions.get("kinect_eval", "")
     head = [f"Session: {summary.get('session', '?')}",
@@ -514,7 +527,8 @@ def write_report_pdf(
         paper_table_pages(t3, [*SEGMENTS, "total"], title="Table 3: segment-length error"),
         TABLE3_CAPTION, "Segment")
     if "length_sd_mm" in table3.columns:
-        tsd = cell_map(table3, "segment", value_col="length_sd_mm", sd_col=None)
+        tsd = paper_table3_columns(
+            cell_map(table3, "segment", value_col="length_sd_mm", sd_col=None))
         figs += _table_figures(
             paper_table_pages(tsd, [*SEGMENTS, "total"], title="Segment-length SD over time"),
             LENGTH_SD_CAPTION, "Segment")

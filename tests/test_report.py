@@ -15,6 +15,7 @@ from kinect_eval.report import (
     flatten_for_text,
     improvements_rows,
     joint_error_bars,
+    paper_table3_columns,
     paper_table_pages,
     series_colour,
     write_report_pdf,
@@ -164,6 +165,16 @@ def test_report_pdf_pages_and_text(tmp_path, rng, tables):
     assert "frame: body" in texts[7] or "options: frame=body" in texts[7]
     assert "numpy" in texts[8]
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
+
+
+def test_table3_keeps_pooled_raw_like_the_paper(rng):
+    t3 = pd.concat([_table(rng, "segment", (*SEGMENTS, "total"), pooled=True),
+                    _table(rng, "segment", (*SEGMENTS, "total"))])
+    cols = paper_table3_columns(cell_map(t3, "segment"))
+    assert sorted(cols["kinect2"]) == ["fusion_H", "fusion_noH", "raw"]
+    # without pooled rows the placements stay
+    only = paper_table3_columns(cell_map(_table(rng, "segment", ("hip_r",)), "segment"))
+    assert "raw_m80" in only["azure_kinect"] and "raw" not in only["azure_kinect"]
 
 
 def test_improvement_rows_in_paper_order():
