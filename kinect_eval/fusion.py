@@ -1,0 +1,689 @@
+"""Multi-camera skeleton fusion by an extended Kalman filter (paper §2.2-2.3, eq. 1-13).
+
+Pipeline::
+
+    streams = [make_stream(rec, sensor_id="k2_m80", rotation=R, translation_m=t,
+                           time_offset_s=dt) for ...]      # common frame, mocap clock
+    model = load_model()                                   # protocols/models/*.toml
+    result = fuse(streams, model, variant="H", config=FusionConfig.from_mapping(d))
+
+Per output frame the sensors' joint centres are combined by measurement fusion (eq. 7-9):
+with diagonal ``R_s`` the fused measurement is the elementwise information-weighted mean and
+``R = (sum R_s^-1)^-1``; eq. 8 reduces to ``H`` because every sensor shares the same measurement
+model ``h``. A sensor without a frame within ``delta_max_s`` of the output time, or a joint that
+is NaN or not tracked, contributes no information (its rows drop out, the state keeps its size);
+a frame with no measurement at all is only predicted. Variants ("H", "noH", "_gate", "_rts",
+"_cv") are described in ``docs/fusion.md``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import warnings
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import numpy as np
+from scipy.stats import chi2
+
+from kinect_eval import ekf
+from kinect_eval.errors import FusionError, KinectEvalError
+from kinect_eval.heuristics import body_yaw as _body_yaw
+from kinect_eval.heuristics import check_heuristic_names, sensor_weights
+from kinect_eval.heuristics import spine_base_depth as _spine_base_depth
+from kinect_eval.kinematics import HumanModel, Kinematics, inverse_kinematics, load_model
+from kinect_eval.recordings import JointCentres, SkeletonRecording
+from kinect_eval.segments import segment_lengths
+
+__all__ = [
+    "DEFAULT_VARIANTS", "FUSED_JOINTS", "FusionConfig", "FusionResult", "SensorStream",
+    "Variant", "fuse", "load_model", "make_stream", "parse_variant",
+]
+
+#: The 18 joint centres of the human model, in the order of ``h(x)``.
+FUSED_JOINTS: tuple[str, ...] = (
+    "spine_base", "spine_mid", "neck", "head", "shoulder_l", "shoulder_r",
+    "elbow_l", "elbow_r", "wrist_l", "wrist_r", "hip_l", "hip_r",
+    "knee_l", "knee_r", "ankle_l", "ankle_r", "foot_l", "foot_r",
+)
+
+#: Variants the run pipeline reports: the paper's two and three of ours.
+DEFAULT_VARIANTS: tuple[str, ...] = ("H", "noH", "noH_gate", "noH_gate_rts", "H_gate_rts")
+
+TRACKED, INFERRED, ABSENT = 2, 1, 0
+
+
+# --------------------------------------------------------------------------------------------
+# configuration
+
+
+def _default_heuristics() -> dict[str, tuple[str, ...]]:
+    allh = ("depth", "rotation", "skeleton", "time")
+    return {"kinect2": allh, "azure_kinect": allh}
+
+
+@dataclass(frozen=True)
+class FusionConfig:
+    """Fusion settings (the protocol file's ``[fusion]`` table). Units in the names.
+
+    Process noise is given as a spectral density: the variance added per prediction is
+    ``q**2 * dt``. ``sigma_*_m`` are the per-coordinate standard deviations of a tracked and an
+    inferred (Kinect 2 Inferred / Azure LOW) joint before the heuristics divide ``R``.
+    """
+
+    placements_deg: tuple[float, ...] = (-80.0, 80.0)
+    delta_max_s: float = 0.040
+    w_theta_min: float = 0.1
+    gate_probability: float = 0.999
+    sigma_tracked_m: float = 0.05
+    sigma_inferred_m: float = 0.15
+    q_angle_rad_per_sqrt_s: float = 1.0
+    q_length_m_per_sqrt_s: float = 0.002
+    q_root_m_per_sqrt_s: float = 0.5
+    heuristics: Mapping[str, tuple[str, ...]] = field(default_factory=_default_heuristics)
+    # beyond the paper's keys (documented in docs/fusion.md)
+    cv_q_angle_rad_per_s_per_sqrt_s: float = 5.0
+    cv_q_root_m_per_s_per_sqrt_s: float = 3.0
+    cv_velocity_time_constant_s: float = 0.5
+    p0_root_m: float = 0.05
+    p0_angle_rad: float = 0.2
+    p0_length_m: float = 0.02
+    p0_velocity_rad_per_s: float = 1.0
+    init_window_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        pos = ("delta_max_s", "sigma_tracked_m", "sigma_inferred_m", "init_window_s",
+               "q_angle_rad_per_sqrt_s", "q_length_m_per_sqrt_s", "q_root_m_per_sqrt_s",
+               "cv_q_angle_rad_per_s_per_sqrt_s", "cv_q_root_m_per_s_per_sqrt_s",
+               "cv_velocity_time_constant_s",
+               "p0_root_m", "p0_angle_rad", "p0_length_m", "p0_velocity_rad_per_s")
+        for k in pos:
+            v = getattr(self, k)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise KinectEvalError(f"[fusion] {k} must be a positive number, got {v!r}")
+        if not 0.0 < self.w_theta_min <= 1.0:
+            raise KinectEvalError("[fusion] w_theta_min must be in ]0, 1]")
+        if not 0.0 < self.gate_probability < 1.0:
+            raise KinectEvalError("[fusion] gate_probability must be in ]0, 1[")
+
+    @classmethod
+    def from_mapping(cls, d: Mapping[str, Any] | None) -> FusionConfig:
+        """Read the ``[fusion]`` table; an unknown key raises :class:`KinectEvalError`."""
+        if d is None:
+            return cls()
+        known = {f.name for f in fields(cls)}
+        kw: dict[str, Any] = {}
+        for key, value in d.items():
+            if key not in known:
+                raise KinectEvalError(
+                    f"[fusion]: unknown key {key!r} (known: {', '.join(sorted(known))})"
+                )
+            if key == "heuristics":
+                if not isinstance(value, Mapping):
+                    raise KinectEvalError("[fusion.heuristics] must be a table")
+                h = _default_heuristics()
+                for model, names in value.items():
+                    if model not in h:
+                        raise KinectEvalError(
+                            f"[fusion.heuristics]: unknown key {model!r} "
+                            f"(known: {', '.join(sorted(h))})"
+                        )
+                    if isinstance(names, str) or not isinstance(names, Sequence):
+                        raise KinectEvalError(f"[fusion.heuristics] {model} must be a list")
+                    h[model] = check_heuristic_names(names, f"[fusion.heuristics] {model}")
+                kw[key] = h
+            elif key == "placements_deg":
+                try:
+                    kw[key] = tuple(float(v) for v in value)
+                except (TypeError, ValueError):
+                    raise KinectEvalError("[fusion] placements_deg must be a list of numbers") \
+                        from None
+            else:
+                if isinstance(value, bool) or not isinstance(value, int | float):
+                    raise KinectEvalError(f"[fusion] {key} must be a number, got {value!r}")
+                kw[key] = float(value)
+        return cls(**kw)
+
+
+@dataclass(frozen=True)
+class Variant:
+    """A fusion variant: heuristics on/off (paper's H / !H) plus our options."""
+
+    heuristics: bool
+    gate: bool = False
+    rts: bool = False
+    cv: bool = False
+
+    @property
+    def name(self) -> str:
+        parts = ["H" if self.heuristics else "noH"]
+        parts += [t for t, on in (("gate", self.gate), ("rts", self.rts), ("cv", self.cv)) if on]
+        return "_".join(parts)
+
+
+def parse_variant(name: str | Variant) -> Variant:
+    """``"H"``, ``"noH"`` (also ``"!H"``) followed by any of ``_gate``, ``_rts``, ``_cv``."""
+    if isinstance(name, Variant):
+        return name
+    tokens = str(name).strip().split("_")
+    base = tokens[0]
+    if base in ("H",):
+        heur = True
+    elif base in ("noH", "!H"):
+        heur = False
+    else:
+        raise KinectEvalError(
+            f"unknown fusion variant {name!r}: expected H or noH, optionally followed by "
+            "_gate, _rts, _cv (for example noH_gate_rts)"
+        )
+    opts = tokens[1:]
+    if len(set(opts)) != len(opts) or not set(opts) <= {"gate", "rts", "cv"}:
+        raise KinectEvalError(
+            f"unknown fusion variant {name!r}: options are gate, rts, cv, each at most once"
+        )
+    return Variant(heur, "gate" in opts, "rts" in opts, "cv" in opts)
+
+
+# --------------------------------------------------------------------------------------------
+# sensor streams
+
+
+@dataclass(frozen=True, eq=False)
+class SensorStream:
+    """One camera's skeleton, ready to fuse.
+
+    Attributes
+    ----------
+    sensor_id, sensor_model : the session's sensor id, ``"kinect2"`` / ``"azure_kinect"``.
+    names : the joints (``FUSED_JOINTS``).
+    time_s : ``(N,)`` on the mocap clock.
+    positions_m : ``(N, J, 3)`` in the common frame; NaN where missing.
+    level : ``(N, J)`` int8: 2 tracked, 1 inferred / low confidence, 0 absent.
+    depth_m : ``(N,)`` spine-base depth along the camera's viewing axis (camera frame).
+    theta_y_rad : ``(N,)`` body rotation from the camera (camera frame), in [0, pi].
+    tracked_share : ``(N,)`` tracked joints over all the joints of the sensor's layout.
+    """
+
+    sensor_id: str
+    sensor_model: str
+    names: tuple[str, ...]
+    time_s: np.ndarray
+    positions_m: np.ndarray
+    level: np.ndarray
+    depth_m: np.ndarray
+    theta_y_rad: np.ndarray
+    tracked_share: np.ndarray
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.time_s.shape[0])
+
+
+def make_stream(
+    recording: SkeletonRecording,
+    *,
+    sensor_id: str,
+    rotation: np.ndarray | None = None,
+    translation_m: np.ndarray | None = None,
+    time_offset_s: float = 0.0,
+    names: Sequence[str] = FUSED_JOINTS,
+) -> SensorStream:
+    """A :class:`SensorStream` from a camera recording.
+
+    Positions go to the common frame, ``p = R p_cam + t``; times to the mocap clock,
+    ``t - time_offset_s``. The heuristic inputs (spine-base depth, body yaw, tracked share)
+    are computed in the camera's own frame, before the transform.
+    """
+    R = np.eye(3) if rotation is None else np.asarray(rotation, dtype=float)
+    t = np.zeros(3) if translation_m is None else np.asarray(translation_m, dtype=float)
+    if R.shape != (3, 3) or not np.allclose(R @ R.T, np.eye(3), atol=1e-6) \
+            or np.linalg.det(R) < 0:
+        raise FusionError(f"sensor {sensor_id}: rotation is not a 3x3 rotation matrix")
+    if t.shape != (3,) or not np.isfinite(t).all():
+        raise FusionError(f"sensor {sensor_id}: translation_m must be 3 finite numbers")
+    if not math.isfinite(time_offset_s):
+        raise FusionError(f"sensor {sensor_id}: time offset is not finite")
+    time_s = np.asarray(recording.time_s, dtype=float) - float(time_offset_s)
+    if time_s.ndim != 1 or time_s.size == 0:
+        raise FusionError(f"sensor {sensor_id}: recording has no frames")
+    if not (np.isfinite(time_s).all() and np.all(np.diff(time_s) > 0)):
+        raise FusionError(f"sensor {sensor_id}: time stamps are not strictly increasing")
+    names = tuple(names)
+    cam = recording.canonical(names)  # (N, J, 3) camera frame
+    tracked = recording.canonical_tracked(names)
+    finite = np.isfinite(cam).all(axis=2)
+    if recording.has_state:
+        state = recording.canonical_state(names)
+        inferred = finite & ~tracked & (state >= 1)
+    else:
+        inferred = np.zeros_like(tracked)
+    level = np.where(tracked, TRACKED, np.where(inferred, INFERRED, ABSENT)).astype(np.int8)
+    layout = recording.layout
+    depth = _spine_base_depth(cam, names, layout.forward_vector())
+    theta = _body_yaw(cam, names, layout.up_vector())
+    share = recording.tracked().sum(axis=1) / float(layout.n_joints)
+    common = cam @ R.T + t
+    return SensorStream(
+        sensor_id=str(sensor_id), sensor_model=recording.sensor_model, names=names,
+        time_s=time_s, positions_m=common, level=level, depth_m=depth, theta_y_rad=theta,
+        tracked_share=np.asarray(share, dtype=float),
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# result
+
+
+@dataclass(frozen=True, eq=False)
+class FusionResult:
+    """Output of :func:`fuse` for one trial.
+
+    Attributes
+    ----------
+    variant : canonical variant name (``"H"``, ``"noH_gate_rts"``, ...).
+    names : the 18 joint names of ``positions_m``.
+    time_s : ``(N,)`` output times (mocap clock).
+    positions_m : ``(N, 18, 3)`` fused joint centres, common frame.
+    lengths_m : model length name -> ``(N,)`` estimated length over time.
+    segment_lengths : the paper's segments (Table 3) measured on ``positions_m``.
+    x : ``(N, 46)`` state (root in the working frame, angles rad, lengths m).
+    state_names : names of the columns of ``x``.
+    nis : ``(N,)`` normalised innovation squared of the fused update divided by its number
+        of measurement rows (about 1 for a consistent filter); NaN where no update.
+    weights : ``(N, S)`` heuristic weight of each sensor (1 without heuristics; 0 absent).
+    gated : ``(N, S, 18)`` joints left out by the innovation gate.
+    n_gated : total of ``gated``.
+    n_rows : ``(N,)`` measurement rows used per frame.
+    sensor_ids : the S sensor ids, in the order of ``weights``.
+    frame_rotation, frame_origin_m : the working frame (columns = its axes in the common frame).
+    """
+
+    variant: str
+    names: tuple[str, ...]
+    time_s: np.ndarray
+    positions_m: np.ndarray
+    lengths_m: dict[str, np.ndarray]
+    segment_lengths: dict[str, np.ndarray]
+    x: np.ndarray
+    state_names: tuple[str, ...]
+    nis: np.ndarray
+    weights: np.ndarray
+    gated: np.ndarray
+    n_gated: int
+    n_rows: np.ndarray
+    sensor_ids: tuple[str, ...]
+    frame_rotation: np.ndarray
+    frame_origin_m: np.ndarray
+    notes: tuple[str, ...] = ()
+
+    def joint_centres(self, frame: str = "common") -> JointCentres:
+        """The fused skeleton as :class:`~kinect_eval.recordings.JointCentres`."""
+        return JointCentres(names=self.names, time_s=self.time_s, positions_m=self.positions_m,
+                            frame=frame, source=f"fusion {self.variant}", notes=self.notes)
+
+
+# --------------------------------------------------------------------------------------------
+# initialisation helpers
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.asarray(v / n)
+
+
+def _working_frame(pos: np.ndarray, names: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation (columns: anterior, superior, right) and origin of the body over a window."""
+    ix = {n: i for i, n in enumerate(names)}
+    need = ("spine_base", "neck", "hip_l", "hip_r")
+    if any(n not in ix for n in need):
+        raise FusionError("cannot initialise: the skeleton lacks spine_base, neck or the hips")
+    origin = np.nanmedian(pos[:, ix["spine_base"]], axis=0)
+    up = np.nanmedian(_unit(pos[:, ix["neck"]] - pos[:, ix["spine_base"]]), axis=0)
+    right = pos[:, ix["hip_r"]] - pos[:, ix["hip_l"]]
+    if "shoulder_r" in ix and "shoulder_l" in ix:
+        sh = pos[:, ix["shoulder_r"]] - pos[:, ix["shoulder_l"]]
+        right = np.where(np.isfinite(sh), right + sh, right)
+    right = np.nanmedian(_unit(right), axis=0)
+    if not (np.isfinite(origin).all() and np.isfinite(up).all() and np.isfinite(right).all()):
+        raise FusionError(
+            "cannot initialise: spine base, neck and hips are never seen together in the "
+            "first frames"
+        )
+    y = _unit(up)
+    z = _unit(right - (right @ y) * y)
+    x = np.cross(y, z)
+    return np.stack([x, y, z], axis=1), origin
+
+
+def initial_lengths(pos: np.ndarray, names: Sequence[str], model: HumanModel) -> np.ndarray:
+    """``(n_lengths,)`` median bone lengths over frames ``pos`` ``(W, J, 3)``.
+
+    The shipped model's lengths are measured as their segments say (a lateral and a vertical
+    part for the shoulder and hip offsets, both sides averaged); a length this function does
+    not know, or one never seen, takes the model default. Clamped into the model's limits.
+    """
+    ix = {n: i for i, n in enumerate(names)}
+
+    def P(n: str) -> np.ndarray:
+        return pos[:, ix[n]] if n in ix else np.full((pos.shape[0], 3), np.nan)
+
+    def dist(a: str, b: str) -> np.ndarray:
+        return np.asarray(np.linalg.norm(P(b) - P(a), axis=1))
+
+    def both(a: str, b: str) -> np.ndarray:
+        return np.nanmean(np.stack([dist(a + "_l", b + "_l"), dist(a + "_r", b + "_r")]), axis=0)
+
+    def offset(base: str, up_from: str, up_to: str, side_joint: str) -> tuple[np.ndarray, ...]:
+        u = _unit(P(up_to) - P(up_from))
+        lat, drop = [], []
+        for s in ("_l", "_r"):
+            d = P(side_joint + s) - P(base)
+            v = np.sum(d * u, axis=1)
+            drop.append(-v)
+            lat.append(np.linalg.norm(d - v[:, None] * u, axis=1))
+        return np.nanmean(np.stack(lat), axis=0), np.nanmean(np.stack(drop), axis=0)
+
+    with np.errstate(invalid="ignore"), _quiet():
+        sh_w, sh_d = offset("neck", "spine_mid", "neck", "shoulder")
+        pv_w, pv_d = offset("spine_base", "spine_base", "spine_mid", "hip")
+        series = {
+            "lower_trunk": dist("spine_base", "spine_mid"),
+            "upper_trunk": dist("spine_mid", "neck"),
+            "head": dist("neck", "head"),
+            "shoulder_half_width": sh_w, "shoulder_drop": sh_d,
+            "upper_arm": both("shoulder", "elbow"), "forearm": both("elbow", "wrist"),
+            "pelvis_half_width": pv_w, "hip_drop": pv_d,
+            "thigh": both("hip", "knee"), "shank": both("knee", "ankle"),
+            "foot": both("ankle", "foot"),
+        }
+        sl = model.length_slice
+        out = model.default_x[sl].copy()
+        for i, name in enumerate(model.length_names):
+            if name in series and np.isfinite(series[name]).any():
+                out[i] = float(np.nanmedian(series[name]))
+    return np.clip(out, model.lower[sl], model.upper[sl])
+
+
+@contextlib.contextmanager
+def _quiet() -> Iterator[None]:
+    """Silence numpy's 'all-NaN slice' / 'mean of empty slice' warnings in a block."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        yield
+
+
+# --------------------------------------------------------------------------------------------
+# fusion
+
+
+def _match(stream_t: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Nearest stream frame of every output time: index ``(N,)`` and signed dT ``(N,)``."""
+    i = np.searchsorted(stream_t, t)
+    i1 = np.clip(i, 0, stream_t.size - 1)
+    i0 = np.clip(i - 1, 0, stream_t.size - 1)
+    d1 = np.abs(stream_t[i1] - t)
+    d0 = np.abs(stream_t[i0] - t)
+    idx = np.where(d0 <= d1, i0, i1)
+    return idx, stream_t[idx] - t
+
+
+def _sensor_information(
+    streams: Sequence[SensorStream], names: Sequence[str], t: np.ndarray,
+    variant: Variant, cfg: FusionConfig,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per sensor, on the output timeline: positions ``(S, N, 54)``, information
+    ``1/R`` ``(S, N, 54)`` (0 = no measurement) and weights ``(S, N)``."""
+    S, N, J = len(streams), t.size, len(names)
+    z = np.zeros((S, N, 3 * J))
+    info = np.zeros((S, N, 3 * J))
+    weights = np.zeros((S, N))
+    var = {TRACKED: cfg.sigma_tracked_m ** 2, INFERRED: cfg.sigma_inferred_m ** 2}
+    for s, st in enumerate(streams):
+        idx, dt = _match(st.time_s, t)
+        cols = [st.names.index(n) if n in st.names else -1 for n in names]
+        pos = np.full((N, J, 3), np.nan)
+        lev = np.zeros((N, J), dtype=np.int8)
+        for j, c in enumerate(cols):
+            if c >= 0:
+                pos[:, j] = st.positions_m[idx, c]
+                lev[:, j] = st.level[idx, c]
+        which: tuple[str, ...] = ()
+        if variant.heuristics:
+            if st.sensor_model not in cfg.heuristics:
+                raise FusionError(
+                    f"sensor {st.sensor_id}: no heuristic set for model {st.sensor_model!r}"
+                )
+            which = cfg.heuristics[st.sensor_model]
+        w = sensor_weights(
+            which, depth_m=st.depth_m[idx], theta_y_rad=st.theta_y_rad[idx],
+            tracked_share=st.tracked_share[idx], dt_s=dt, delta_max_s=cfg.delta_max_s,
+            w_theta_min=cfg.w_theta_min,
+        )
+        finite = np.isfinite(pos).all(axis=2)
+        inv = np.zeros((N, J))
+        for level, v in var.items():
+            inv[(lev == level) & finite] = 1.0 / v
+        inv *= w[:, None]
+        info[s] = np.repeat(inv, 3, axis=1)
+        z[s] = np.where(np.isfinite(pos), pos, 0.0).reshape(N, 3 * J)
+        weights[s] = np.where(inv.any(axis=1), w, 0.0)
+    return z, info, weights
+
+
+def _combine(z: np.ndarray, info: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. 7 and 9 elementwise: fused z and its information (sum of 1/R) over axis 0."""
+    tot = info.sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        zf = np.where(tot > 0, (info * z).sum(axis=0) / tot, np.nan)
+    return zf, tot
+
+
+def fuse(
+    streams: Sequence[SensorStream],
+    model: HumanModel,
+    variant: str | Variant = "H",
+    config: FusionConfig | None = None,
+    time_s: np.ndarray | None = None,
+) -> FusionResult:
+    """Fuse the skeleton streams of several cameras (already in one common frame).
+
+    Parameters
+    ----------
+    streams : one :class:`SensorStream` per camera (any number >= 1; distinct sensor ids).
+    model : the human model (:func:`load_model`).
+    variant : ``"H"``, ``"noH"`` or a combination such as ``"noH_gate_rts"``.
+    config : :class:`FusionConfig` (default values when None).
+    time_s : ``(N,)`` output timeline on the mocap clock; default the first stream's times.
+    """
+    cfg = config or FusionConfig()
+    var = parse_variant(variant)
+    streams = list(streams)
+    if not streams:
+        raise FusionError("nothing to fuse: no sensor stream")
+    ids = [s.sensor_id for s in streams]
+    if len(set(ids)) != len(ids):
+        raise FusionError(f"sensor ids are not unique: {ids}")
+    t = np.asarray(streams[0].time_s if time_s is None else time_s, dtype=float)
+    if t.ndim != 1 or t.size == 0 or not np.isfinite(t).all() or np.any(np.diff(t) <= 0):
+        raise FusionError("output time line must be finite and strictly increasing")
+    names = model.point_names
+    N, J, S = t.size, len(names), len(streams)
+    m = 3 * J
+
+    z_s, info_s, weights = _sensor_information(streams, names, t, var, cfg)
+    z_all, info_all = _combine(z_s, info_s)
+    has = info_all.any(axis=1)
+    if not has.any():
+        raise FusionError(
+            "nothing to fuse: no sensor has a usable joint within delta_max_s of the output "
+            "times (check time offsets and tracking states)"
+        )
+
+    # working frame: the body's own orientation over the first window (R is isotropic per
+    # joint, so rotating all measurements by a constant rotation leaves the filter exact).
+    k0 = int(np.argmax(has))
+    win = (t >= t[k0]) & (t <= t[k0] + cfg.init_window_s) & has
+    win_pos = z_all[win].reshape(-1, J, 3)
+    Rw, ow = _working_frame(win_pos, names)
+    z_s = ((z_s.reshape(S, N, J, 3) - ow) @ Rw).reshape(S, N, m)
+    z_all = ((z_all.reshape(N, J, 3) - ow) @ Rw).reshape(N, m)
+    win_pos = (win_pos - ow) @ Rw
+
+    # initial state: lengths from medians, angles by IK on the first frame with data
+    x0 = model.default_x.copy()
+    x0[model.length_slice] = initial_lengths(win_pos, names, model)
+    full = Kinematics(model)
+    free = model.observable.copy()
+    free[model.length_slice] = False
+    x0, _ = inverse_kinematics(full, z_all[k0].reshape(J, 3), x0,
+                               weights=info_all[k0, ::3], free=free)
+    act = model.observable
+    na = int(act.sum())
+    kin = Kinematics(model, act)
+    x_fixed = x0.copy()
+
+    # noise models on the active state
+    root = np.zeros(model.n_state, bool)
+    root[: model.n_root] = True
+    ang = np.zeros(model.n_state, bool)
+    ang[model.angle_slice] = True
+    lng = np.zeros(model.n_state, bool)
+    lng[model.length_slice] = True
+    q_rate = np.where(root, cfg.q_root_m_per_sqrt_s ** 2,
+                      np.where(ang, cfg.q_angle_rad_per_sqrt_s ** 2,
+                               cfg.q_length_m_per_sqrt_s ** 2))[act]
+    p0 = np.where(root, cfg.p0_root_m ** 2,
+                  np.where(ang, cfg.p0_angle_rad ** 2, cfg.p0_length_m ** 2))[act]
+    lo, hi = model.lower[act], model.upper[act]
+    moving = (root | ang)[act]  # states that get a velocity in the CV model
+    nv = int(moving.sum()) if var.cv else 0
+    n = na + nv
+    if var.cv:
+        E = np.zeros((na, nv))
+        E[np.flatnonzero(moving), np.arange(nv)] = 1.0
+        a_rate = np.where(root, cfg.cv_q_root_m_per_s_per_sqrt_s ** 2,
+                          cfg.cv_q_angle_rad_per_s_per_sqrt_s ** 2)[act][moving]
+        p0 = np.concatenate([p0, np.full(nv, cfg.p0_velocity_rad_per_s ** 2)])
+    x = np.concatenate([x0[act], np.zeros(nv)])
+    P = np.diag(p0)
+
+    dts = np.diff(t, prepend=t[0])
+    gate_thr = float(chi2.ppf(cfg.gate_probability, 3))
+    keep = var.rts
+    xs = np.zeros((N, n))
+    Ps = np.zeros((N, n, n)) if keep else np.zeros((0, n, n))
+    Fs: np.ndarray | None = None
+    Qs: np.ndarray | None = None
+    if keep:
+        Fs = np.zeros((N, n, n)) if var.cv else None
+        Qs = np.zeros((N, n, n)) if var.cv else np.zeros((N, n))
+    nis = np.full(N, np.nan)
+    n_rows = np.zeros(N, dtype=np.int64)
+    gated = np.zeros((N, S, J), dtype=bool)
+    r_all = np.zeros((N, m))
+    with np.errstate(divide="ignore"):
+        r_all = np.where(info_all > 0, 1.0 / np.where(info_all > 0, info_all, 1.0), np.inf)
+    rows_all = [np.flatnonzero(info_all[k] > 0) for k in range(N)]
+    Hbuf = np.zeros((m, n))
+    cv_cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+
+    def cv_matrices(dt: float) -> tuple[np.ndarray, np.ndarray]:
+        key = round(dt, 9)
+        if key not in cv_cache:
+            tau = cfg.cv_velocity_time_constant_s
+            a = math.exp(-dt / tau)
+            F = np.eye(n)
+            F[:na, na:] = tau * (1.0 - a) * E
+            F[na:, na:] *= a
+            Q = np.zeros((n, n))
+            Q[np.arange(na), np.arange(na)] = q_rate * dt
+            mi = np.flatnonzero(moving)
+            vi = na + np.arange(nv)
+            Q[mi, mi] = q_rate[moving] * dt + a_rate * dt ** 3 / 3.0
+            Q[mi, vi] = Q[vi, mi] = a_rate * dt ** 2 / 2.0
+            Q[vi, vi] = a_rate * dt
+            cv_cache[key] = (F, Q)
+        return cv_cache[key]
+
+    diag = slice(None, None, n + 1)
+    for k in range(N):
+        if k > 0:
+            dt = float(dts[k])
+            if var.cv:
+                F, Q = cv_matrices(dt)
+                x = F @ x
+                P = F @ P @ F.T + Q
+                if keep:
+                    Fs[k] = F  # type: ignore[index]
+                    Qs[k] = Q  # type: ignore[index]
+            else:
+                qk = q_rate * dt
+                P.reshape(-1)[diag] += qk
+                if keep:
+                    Qs[k] = qk  # type: ignore[index]
+        rows = rows_all[k]
+        if rows.size:
+            h, H = kin.evaluate(x[:na])
+            if var.cv:
+                Hbuf[:, :na] = H
+                Hfull = Hbuf
+            else:
+                Hfull = H
+            HP = Hfull @ P  # (m, n)
+            zk, rk = z_all[k], r_all[k]
+            if var.gate:
+                # per sensor and joint: NIS of the 3-vector innovation vs chi2(3)
+                H3 = Hfull.reshape(J, 3, n)
+                B = np.matmul(H3, HP.reshape(J, 3, n).transpose(0, 2, 1))  # (J, 3, 3)
+                inf_k = info_s[:, k, ::3]  # (S, J)
+                present = inf_k > 0
+                nu = (z_s[:, k] - h).reshape(S, J, 3)
+                with np.errstate(divide="ignore"):
+                    rv = np.where(present, 1.0 / np.where(present, inf_k, 1.0), 1.0)
+                Sm = B[None] + rv[:, :, None, None] * np.eye(3)
+                d2 = np.einsum("sja,sja->sj", nu, np.linalg.solve(Sm, nu[..., None])[..., 0])
+                g = present & (d2 > gate_thr)
+                if g.any():
+                    gated[k] = g
+                    info_k = info_s[:, k] * ~np.repeat(g, 3, axis=1)
+                    zk, tot = _combine(z_s[:, k], info_k)
+                    with np.errstate(divide="ignore"):
+                        rk = np.where(tot > 0, 1.0 / np.where(tot > 0, tot, 1.0), np.inf)
+                    rows = np.flatnonzero(tot > 0)
+            if rows.size == m:
+                x, P, nis_k = ekf.update(x, P, zk - h, Hfull, rk, PHt=HP.T)
+            elif rows.size:
+                x, P, nis_k = ekf.update(x, P, zk[rows] - h[rows], Hfull[rows], rk[rows],
+                                         PHt=HP[rows].T)
+            if rows.size:
+                x = ekf.project_bounds(x, P, lo, hi)
+                nis[k] = nis_k / rows.size
+                n_rows[k] = rows.size
+        xs[k] = x
+        if keep:
+            Ps[k] = P
+
+    if var.rts:
+        xs, _ = ekf.rts_smooth(xs, Ps, Qs, Fs)  # type: ignore[arg-type]
+        np.clip(xs[:, :na], lo, hi, out=xs[:, :na])
+
+    X = np.tile(x_fixed, (N, 1))
+    X[:, act] = xs[:, :na]
+    pos_w = np.empty((N, J, 3))
+    for k in range(N):
+        pos_w[k] = kin.positions(xs[k, :na])
+    positions = pos_w @ Rw.T + ow
+    lengths = {nm: X[:, model.index(nm)].copy() for nm in model.length_names}
+    notes: list[str] = []
+    if k0 > 0:
+        notes.append(f"first {k0} output frame(s) precede any measurement (initial pose held)")
+    return FusionResult(
+        variant=var.name, names=tuple(names), time_s=t, positions_m=positions,
+        lengths_m=lengths, segment_lengths=segment_lengths(positions, names), x=X,
+        state_names=model.state_names, nis=nis, weights=weights.T.copy(), gated=gated,
+        n_gated=int(gated.sum()), n_rows=n_rows, sensor_ids=tuple(ids), frame_rotation=Rw,
+        frame_origin_m=ow, notes=tuple(notes),
+    )
