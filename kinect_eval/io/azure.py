@@ -215,6 +215,20 @@ def _num(p: Path, v: Any, where: str) -> float:
     return float(v)
 
 
+def _positions(p: Path, jp: list[Any], w: str) -> np.ndarray:
+    """``joint_positions`` as a float array; ``null`` -> NaN; a non-number names its place."""
+    if all(type(v) in (int, float) for xyz in jp if isinstance(xyz, list) for v in xyz):
+        try:
+            return np.array(jp, dtype=float)
+        except ValueError:
+            raise InputFileError(p, f"{w}.joint_positions must be [x, y, z] lists") from None
+    try:
+        return np.array([[_num(p, v, f"{w}.joint_positions[{k}]") for v in xyz]
+                         for k, xyz in enumerate(jp)], dtype=float)
+    except (TypeError, ValueError):
+        raise InputFileError(p, f"{w}.joint_positions must be [x, y, z] lists") from None
+
+
 def load_azure_json(
     path: str | Path,
     *,
@@ -279,12 +293,7 @@ def load_azure_json(
                     p, f"{w}.joint_positions has {len(jp) if isinstance(jp, list) else '?'} "
                        f"entries, joint_names has {len(names)}"
                 )
-            try:
-                arr = np.array(
-                    [[_num(p, v, f"{w}.joint_positions[{k}]") for v in xyz]
-                     for k, xyz in enumerate(jp)], dtype=float)
-            except TypeError:
-                raise InputFileError(p, f"{w}.joint_positions must be [x, y, z] lists") from None
+            arr = _positions(p, jp, w)
             if arr.shape != (len(names), 3):
                 raise InputFileError(p, f"{w}.joint_positions must be [x, y, z] lists")
             bid = b["body_id"]
@@ -412,12 +421,17 @@ def write_azure_json(
     for r in recs:
         us = np.round(np.asarray(r.time_s) * 1e6).astype(np.int64)
         mm = r.positions_m * 1000.0
+        rounded = np.round(mm, 6)
+        orient = [[1.0, 0.0, 0.0, 0.0]] * lay.n_joints
         for i in range(r.n_frames):
-            jp = [[None if not np.isfinite(v) else round(float(v), 6) for v in mm[i, j]]
-                  for j in range(lay.n_joints)]
+            if np.isfinite(rounded[i]).all():
+                jp: list[list[float | None]] = rounded[i].tolist()
+            else:
+                jp = [[None if not np.isfinite(v) else float(v) for v in row]
+                      for row in rounded[i]]
             per_ts.setdefault(int(us[i]), []).append({
                 "body_id": int(r.body_id),
-                "joint_orientations": [[1.0, 0.0, 0.0, 0.0]] * lay.n_joints,
+                "joint_orientations": orient,
                 "joint_positions": jp,
             })
     frames = []
@@ -431,4 +445,5 @@ def write_azure_json(
         "joint_names": list(lay.joints),
         "frames": frames,
     }
-    write_text(path, json.dumps(doc, indent=1) + "\n")
+    # keys sorted as nlohmann::json writes them (so "joint_names" follows "frames")
+    write_text(path, json.dumps(doc, indent=1, sort_keys=True) + "\n")

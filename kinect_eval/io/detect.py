@@ -33,6 +33,11 @@ def detect_format(path: str | Path) -> str:
     try:
         with p.open("rb") as fh:
             head = fh.read(65536)
+            # offline_processor JSON keys are sorted: "joint_names" comes after "frames"
+            fh.seek(0, 2)
+            size = fh.tell()
+            fh.seek(max(size - 65536, len(head)))
+            tail = fh.read(65536)
     except FileNotFoundError:
         raise InputFileError(p, "file not found") from None
     except IsADirectoryError:
@@ -62,7 +67,8 @@ def detect_format(path: str | Path) -> str:
         text = head[: exc.start].decode("utf-8-sig")
     s = text.lstrip()
     if s.startswith("{") or ext == ".json":
-        if '"joint_names"' in text and '"frames"' in text:
+        whole = head + tail
+        if b'"joint_names"' in whole and b'"frames"' in whole:
             return "azure_json"
         if ext == ".json" or s.startswith("{"):
             raise _unknown(p, "JSON without 'joint_names' and 'frames' (not offline_processor)")

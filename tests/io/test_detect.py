@@ -59,6 +59,14 @@ def test_detect_by_content_not_name(files: dict[str, Path], tmp_path: Path) -> N
         assert detect_format(g) == fmt
 
 
+def test_big_json_with_joint_names_last(tmp_path: Path, rng: np.random.Generator) -> None:
+    f = tmp_path / "big.json"
+    write_azure_json(f, skeleton(rng, "azure_32", n=400), sdk_version="1.1.0")
+    text = f.read_text()
+    assert text.index('"frames"') < 1000 < len(text) - 65536 < text.index('"joint_names"')
+    assert detect_format(f) == "azure_json"
+
+
 def test_load_any_types(files: dict[str, Path]) -> None:
     assert isinstance(load_any(files["c3d"]), MarkerRecording)
     for fmt in ("kinect2_csv", "azure_csv", "azure_json"):
