@@ -134,7 +134,8 @@ def _read_ezc3d(path: Path) -> Any:
     try:
         return ezc3d.c3d(str(path), extract_forceplat_data=False)
     except Exception as exc:  # ezc3d raises RuntimeError/OSError/ValueError on bad files
-        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        text = str(exc).strip()
+        msg = text.splitlines()[0].split(". ")[0].rstrip(".") if text else type(exc).__name__
         raise InputFileError(path, f"corrupt or unreadable C3D ({msg})") from None
 
 
