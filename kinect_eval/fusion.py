@@ -79,9 +79,9 @@ class FusionConfig:
     gate_probability: float = 0.999
     sigma_tracked_m: float = 0.05
     sigma_inferred_m: float = 0.15
-    q_angle_rad_per_sqrt_s: float = 1.0
+    q_angle_rad_per_sqrt_s: float = 0.5
     q_length_m_per_sqrt_s: float = 0.002
-    q_root_m_per_sqrt_s: float = 0.5
+    q_root_m_per_sqrt_s: float = 0.15
     heuristics: Mapping[str, tuple[str, ...]] = field(default_factory=_default_heuristics)
     # beyond the paper's keys (documented in docs/fusion.md)
     cv_q_angle_rad_per_s_per_sqrt_s: float = 5.0
@@ -298,6 +298,7 @@ class FusionResult:
     n_rows : ``(N,)`` measurement rows used per frame.
     sensor_ids : the S sensor ids, in the order of ``weights``.
     frame_rotation, frame_origin_m : the working frame (columns = its axes in the common frame).
+    P_final : the filter's last covariance (active states, plus velocities for ``_cv``).
     """
 
     variant: str
@@ -316,6 +317,7 @@ class FusionResult:
     sensor_ids: tuple[str, ...]
     frame_rotation: np.ndarray
     frame_origin_m: np.ndarray
+    P_final: np.ndarray
     notes: tuple[str, ...] = ()
 
     def joint_centres(self, frame: str = "common") -> JointCentres:
@@ -685,5 +687,5 @@ def fuse(
         lengths_m=lengths, segment_lengths=segment_lengths(positions, names), x=X,
         state_names=model.state_names, nis=nis, weights=weights.T.copy(), gated=gated,
         n_gated=int(gated.sum()), n_rows=n_rows, sensor_ids=tuple(ids), frame_rotation=Rw,
-        frame_origin_m=ow, notes=tuple(notes),
+        frame_origin_m=ow, P_final=P, notes=tuple(notes),
     )

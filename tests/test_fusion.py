@@ -1,0 +1,352 @@
+"""Fusion of several skeleton streams: recovery, fusion gain, drop-outs, heuristics, gating,
+smoothing, configuration and the stream builder."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from kinect_eval import ekf
+from kinect_eval.errors import FusionError, KinectEvalError
+from kinect_eval.fusion import (
+    DEFAULT_VARIANTS,
+    FUSED_JOINTS,
+    FusionConfig,
+    SensorStream,
+    Variant,
+    _combine,
+    fuse,
+    load_model,
+    make_stream,
+    parse_variant,
+)
+from kinect_eval.io.resources import load_layout
+from kinect_eval.joints import SEGMENTS
+from kinect_eval.recordings import SkeletonRecording
+
+RATE = 30.0
+
+
+@pytest.fixture(scope="module")
+def model():
+    return load_model()
+
+
+def trajectory(model, n_frames, seed=0, amp=0.3):
+    """A smooth synthetic motion made by the model itself: ``t``, ``x`` (N, 46), points."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n_frames) / RATE
+    x = np.tile(model.default_x, (n_frames, 1))
+    for i in range(model.n_root, model.n_root + model.n_angles):
+        if model.observable[i]:
+            f, ph = rng.uniform(0.1, 0.5), rng.uniform(0, 2 * np.pi)
+            x[:, i] = amp * np.sin(2 * np.pi * f * t + ph)
+    for name in ("knee_flexion_r", "knee_flexion_l", "elbow_flexion_r", "elbow_flexion_l"):
+        x[:, model.index(name)] = 0.7 + 0.4 * np.sin(2 * np.pi * 0.3 * t + rng.uniform(0, 6))
+    for name in ("ankle_flexion_r", "ankle_flexion_l"):
+        x[:, model.index(name)] -= 0.3
+    # the body turns and walks a little in a frame that is not the model's
+    x[:, model.index("pelvis_rotation")] += 0.4 * t / t[-1]
+    x[:, 0] = 0.2 * np.sin(2 * np.pi * 0.2 * t)
+    x[:, 2] = 0.3 * t / t[-1]
+    x = np.clip(x, model.lower, model.upper)
+    kin = model.kinematics()
+    pts = np.stack([kin.positions(xx) for xx in x])
+    # common frame: Z up (as a motion-capture lab), 2 m away from the origin
+    R = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]).T
+    R = R @ np.array([[np.cos(0.7), 0, np.sin(0.7)], [0, 1, 0], [-np.sin(0.7), 0, np.cos(0.7)]])
+    pts = pts @ R.T + np.array([2.0, -1.0, 0.9])
+    return t, x, pts
+
+
+def stream(sid, t, pts, noise=0.0, rng=None, depth=2.5, theta=0.0, model="kinect2"):
+    p = pts.copy()
+    if noise:
+        p = p + rng.normal(0.0, noise, p.shape)
+    n = len(t)
+    return SensorStream(sid, model, FUSED_JOINTS, np.asarray(t, float), p,
+                        np.full((n, 18), 2, np.int8), np.full(n, depth), np.full(n, theta),
+                        np.ones(n))
+
+
+def err(res, pts, start=60):
+    return np.linalg.norm(res.positions_m - pts, axis=2)[start:]
+
+
+def test_noise_free_recovery(model):
+    # slow enough that one linearisation per frame leaves well under a millimetre
+    t, x, pts = trajectory(model, 450, amp=0.15)
+    cfg = FusionConfig(sigma_tracked_m=0.0002, q_length_m_per_sqrt_s=1e-4)
+    res = fuse([stream("a", t, pts)], model, "noH", cfg)
+    assert err(res, pts).max() < 1e-3  # joint centres below 1 mm after 2 s
+    L = model.length_slice
+    np.testing.assert_allclose(res.x[-1, L], x[-1, L], atol=1e-3)
+    skip = {"pelvis_rotation", "pelvis_tilt", "pelvis_list"}  # root: working frame
+    idx = [i for i, nm in enumerate(model.state_names)
+           if model.angle_slice.start <= i < model.angle_slice.stop and nm not in skip]
+    np.testing.assert_allclose(res.x[60:, idx], x[60:, idx], atol=0.02)
+    # the constant-velocity option recovers the same motion
+    res_cv = fuse([stream("a", t, pts)], model, "noH_cv", cfg)
+    assert err(res_cv, pts).max() < 1e-3
+
+
+def test_result_layout(model):
+    t, x, pts = trajectory(model, 90)
+    rng = np.random.default_rng(1)
+    res = fuse([stream("a", t, pts, 0.02, rng), stream("b", t, pts, 0.02, rng)], model, "H")
+    N = len(t)
+    assert res.names == FUSED_JOINTS and res.positions_m.shape == (N, 18, 3)
+    assert res.x.shape == (N, 46) and res.state_names == model.state_names
+    assert set(res.lengths_m) == set(model.length_names)
+    assert set(res.segment_lengths) == set(SEGMENTS)
+    assert res.weights.shape == (N, 2) and res.gated.shape == (N, 2, 18)
+    assert res.nis.shape == (N,) and np.isfinite(res.nis).all()
+    assert res.variant == "H" and res.sensor_ids == ("a", "b")
+    np.testing.assert_allclose(res.time_s, t)
+    jc = res.joint_centres()
+    assert jc.positions_m is res.positions_m
+
+
+def test_two_sensors_beat_each_alone(model):
+    t, x, pts = trajectory(model, 450, seed=2)
+    rng = np.random.default_rng(2)
+    a = stream("a", t, pts, 0.03, rng)
+    b = stream("b", t, pts, 0.03, rng)
+    ea = err(fuse([a], model, "noH"), pts).mean()
+    eb = err(fuse([b], model, "noH"), pts).mean()
+    eab = err(fuse([a, b], model, "noH"), pts).mean()
+    assert eab < 0.9 * min(ea, eb)
+    # and the fused result is better than the raw measurements
+    assert eab < np.linalg.norm(a.positions_m - pts, axis=2).mean()
+
+
+def test_measurement_fusion_equals_stacked_update(rng):
+    """Eq. 7-9 with diagonal R and identical H: one fused update = the stacked update."""
+    n, m = 5, 6
+    x = rng.normal(size=n)
+    P = np.eye(n) * 0.5
+    H = rng.normal(size=(m, n))
+    z = rng.normal(size=(2, m))
+    info = rng.uniform(0.5, 4.0, (2, m))
+    info[1, :2] = 0.0  # sensor 2 misses two rows
+    zf, tot = _combine(z, info)
+    x1, P1, _ = ekf.update(x, P, zf - H @ x, H, 1.0 / tot)
+    keep = info.reshape(-1) > 0
+    Hs = np.vstack([H, H])[keep]
+    x2, P2, _ = ekf.update(x, P, z.reshape(-1)[keep] - Hs @ x, Hs, 1.0 / info.reshape(-1)[keep])
+    np.testing.assert_allclose(x1, x2, atol=1e-12)
+    np.testing.assert_allclose(P1, P2, atol=1e-12)
+
+
+def test_dropouts_do_not_break_the_run(model):
+    t, x, pts = trajectory(model, 600, seed=3)
+    rng = np.random.default_rng(3)
+    a = stream("a", t, pts, 0.02, rng)
+    # sensor b stops recording half way; knee_l is missing in both for one second
+    half = 300
+    b = stream("b", t[:half], pts[:half], 0.02, rng)
+    knee = FUSED_JOINTS.index("knee_l")
+    for s in (a, b):
+        s.positions_m[120:150, knee] = np.nan
+    # sensor a loses tracking of every joint for 10 frames (state NotTracked)
+    a.level[400:410] = 0
+    res = fuse([a, b], model, "noH_gate")
+    assert np.isfinite(res.positions_m).all()
+    assert np.all(res.weights[half + 2 :, 1] == 0) and np.all(res.weights[:half, 1] > 0)
+    assert np.all(res.n_rows[400:410] == 0) and np.isnan(res.nis[400:410]).all()
+    assert np.all(res.n_rows[120:150] == 51)
+    assert err(res, pts).mean() < 0.03
+    # without the knee, the leg may swing about the hip-ankle line: bounded, then recovered
+    e_knee = np.linalg.norm(res.positions_m[:, knee] - pts[:, knee], axis=1)
+    assert e_knee[120:150].max() < 0.2 and e_knee[160:200].max() < 0.03
+    np.testing.assert_array_equal(res.P_final, res.P_final.T)
+    assert np.linalg.eigvalsh(res.P_final).min() > 0
+
+
+def test_covariance_spd_after_long_noisy_run(model):
+    t, x, pts = trajectory(model, 900, seed=4, amp=0.5)
+    rng = np.random.default_rng(4)
+    streams = [stream(s, t, pts, 0.05, rng) for s in ("a", "b", "c")]
+    for v in ("noH", "H_gate_cv"):
+        res = fuse(streams, model, v)
+        P = res.P_final
+        np.testing.assert_array_equal(P, P.T)
+        assert np.linalg.eigvalsh(P).min() > 0
+        assert np.isfinite(res.x).all()
+        assert np.all(res.x >= model.lower - 1e-12) and np.all(res.x <= model.upper + 1e-12)
+
+
+def test_heuristics_favour_the_better_placed_sensor(model):
+    t, x, pts = trajectory(model, 450, seed=5)
+    rng = np.random.default_rng(5)
+    good = stream("near", t, pts, 0.02, rng, depth=2.5, theta=0.1)
+    bad = stream("far", t, pts, 0.10, rng, depth=5.0, theta=1.4)  # far and side on
+    eh = err(fuse([good, bad], model, "H"), pts).mean()
+    enh = err(fuse([good, bad], model, "noH"), pts).mean()
+    assert eh < 0.8 * enh
+    res = fuse([good, bad], model, "H")
+    w = res.weights[10]
+    np.testing.assert_allclose(w[0], 1.0 * (1 - 0.2 / np.pi), rtol=1e-9)
+    np.testing.assert_allclose(w[1], 0.1 * (1 - 2.8 / np.pi), rtol=1e-9)
+    # no heuristics: every present sensor gets weight 1
+    assert np.all(fuse([good, bad], model, "noH").weights == 1.0)
+
+
+def test_heuristic_set_per_sensor_model(model):
+    t, x, pts = trajectory(model, 60, seed=6)
+    rng = np.random.default_rng(6)
+    k2 = stream("k2", t, pts, 0.02, rng, depth=4.0, theta=0.0, model="kinect2")
+    az = stream("az", t, pts, 0.02, rng, depth=4.0, theta=0.0, model="azure_kinect")
+    cfg = FusionConfig.from_mapping({"heuristics": {"azure_kinect": ["rotation"]}})
+    res = fuse([k2, az], model, "H", cfg)
+    np.testing.assert_allclose(res.weights[5], [0.5, 1.0])
+
+
+def test_gating_rejects_a_left_right_swap(model):
+    t, x, pts = trajectory(model, 450, seed=7)
+    rng = np.random.default_rng(7)
+    a = stream("a", t, pts, 0.01, rng)
+    b = stream("b", t, pts, 0.01, rng)
+    swap = slice(200, 230)
+    pairs = [(f"{j}_l", f"{j}_r") for j in ("hip", "knee", "ankle", "foot")]
+    for left, right in pairs:
+        il, ir = FUSED_JOINTS.index(left), FUSED_JOINTS.index(right)
+        b.positions_m[swap, [il, ir]] = b.positions_m[swap, [ir, il]]
+    cfg = FusionConfig(sigma_tracked_m=0.02)
+    plain = fuse([a, b], model, "noH", cfg)
+    gated = fuse([a, b], model, "noH_gate", cfg)
+    legs = [FUSED_JOINTS.index(j) for p in pairs for j in p]
+    e_plain = np.linalg.norm(plain.positions_m[swap, legs] - pts[swap, legs], axis=2).mean()
+    e_gate = np.linalg.norm(gated.positions_m[swap, legs] - pts[swap, legs], axis=2).mean()
+    assert e_gate < 0.5 * e_plain
+    knees = [FUSED_JOINTS.index("knee_l"), FUSED_JOINTS.index("knee_r")]
+    assert gated.gated[swap, 1][:, knees].mean() > 0.9  # swapped knees of b left out
+    assert gated.gated[swap, 0].mean() < 0.05  # the good sensor is kept
+    assert gated.n_gated == int(gated.gated.sum()) and plain.n_gated == 0
+
+
+def test_rts_reduces_error(model):
+    t, x, pts = trajectory(model, 450, seed=8)
+    rng = np.random.default_rng(8)
+    streams = [stream("a", t, pts, 0.04, rng), stream("b", t, pts, 0.04, rng)]
+    e = err(fuse(streams, model, "noH"), pts).mean()
+    es = err(fuse(streams, model, "noH_rts"), pts).mean()
+    assert es < 0.9 * e
+
+
+def test_output_timeline_and_time_matching(model):
+    t, x, pts = trajectory(model, 120, seed=9)
+    rng = np.random.default_rng(9)
+    a = stream("a", t, pts, 0.01, rng)
+    b = stream("b", t + 0.01, pts, 0.01, rng)  # 10 ms late
+    cfg = FusionConfig(delta_max_s=0.02)
+    res = fuse([a, b], model, "H", cfg, time_s=t[:-1] + 0.002)
+    assert res.positions_m.shape[0] == len(t) - 1
+    # w_time only (depth 2.5 -> 1, theta 0 -> 1, all tracked -> 1)
+    np.testing.assert_allclose(res.weights[5], [1 - 0.75 * 0.1, 1 - 0.75 * 0.4])
+    res = fuse([a, b], model, "H", FusionConfig(delta_max_s=0.005), time_s=t)
+    np.testing.assert_allclose(res.weights[5], [1.0, 0.0])
+
+
+def test_fuse_errors(model):
+    t, x, pts = trajectory(model, 30)
+    a = stream("a", t, pts)
+    with pytest.raises(FusionError, match="no sensor"):
+        fuse([], model)
+    with pytest.raises(FusionError, match="unique"):
+        fuse([a, a], model)
+    nan = stream("n", t, np.full_like(pts, np.nan))
+    with pytest.raises(FusionError, match="nothing to fuse"):
+        fuse([nan], model)
+    with pytest.raises(FusionError, match="increasing"):
+        fuse([a], model, time_s=t[::-1])
+    with pytest.raises(KinectEvalError, match="variant"):
+        fuse([a], model, "Hx")
+
+
+def test_variant_names():
+    assert parse_variant("H") == Variant(True)
+    assert parse_variant("!H") == Variant(False)
+    v = parse_variant("noH_rts_gate")
+    assert v == Variant(False, gate=True, rts=True) and v.name == "noH_gate_rts"
+    assert parse_variant("H_gate_rts_cv").name == "H_gate_rts_cv"
+    for bad in ("h", "noH_gate_gate", "H_fast", ""):
+        with pytest.raises(KinectEvalError):
+            parse_variant(bad)
+    assert {"H", "noH"} <= set(DEFAULT_VARIANTS)
+    assert all(parse_variant(v).name == v for v in DEFAULT_VARIANTS)
+
+
+def test_config_from_mapping():
+    d = {"placements_deg": [-80, 80], "delta_max_s": 0.03, "w_theta_min": 0.2,
+         "gate_probability": 0.99, "sigma_tracked_m": 0.04, "sigma_inferred_m": 0.2,
+         "q_angle_rad_per_sqrt_s": 2.0, "q_length_m_per_sqrt_s": 0.001,
+         "q_root_m_per_sqrt_s": 0.4,
+         "heuristics": {"kinect2": ["depth", "rotation", "skeleton", "time"],
+                        "azure_kinect": ["time"]}}
+    c = FusionConfig.from_mapping(d)
+    assert c.placements_deg == (-80.0, 80.0) and c.delta_max_s == 0.03
+    assert c.heuristics["azure_kinect"] == ("time",)
+    assert FusionConfig.from_mapping(None) == FusionConfig()
+    with pytest.raises(KinectEvalError, match="'sigma_m'"):
+        FusionConfig.from_mapping({"sigma_m": 0.1})
+    with pytest.raises(KinectEvalError, match="'kinect1'"):
+        FusionConfig.from_mapping({"heuristics": {"kinect1": []}})
+    with pytest.raises(KinectEvalError, match="'speed'"):
+        FusionConfig.from_mapping({"heuristics": {"kinect2": ["speed"]}})
+    with pytest.raises(KinectEvalError, match="delta_max_s"):
+        FusionConfig.from_mapping({"delta_max_s": -1})
+    with pytest.raises(KinectEvalError, match="gate_probability"):
+        FusionConfig.from_mapping({"gate_probability": 1.0})
+
+
+def _kinect2_recording(model, t, pts_body, state_value=2):
+    """A Kinect 2 recording of a body facing the camera 2.5 m away (camera frame)."""
+    lay = load_layout("kinect2_25")
+    # body X anterior -> camera -Z, Y up -> camera +Y, Z right -> camera +X (X = sensor's left)
+    A = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
+    cam = pts_body @ A.T + np.array([0.0, 0.0, 2.5])
+    pos = np.full((len(t), lay.n_joints, 3), np.nan)
+    state = np.zeros((len(t), lay.n_joints), np.int8)
+    for j, name in enumerate(FUSED_JOINTS):
+        idx = lay.canonical_index(name)
+        if idx is not None:
+            pos[:, idx] = cam[:, j]
+            state[:, idx] = state_value
+    return SkeletonRecording("kinect2", lay, np.asarray(t, float), pos, state)
+
+
+def test_make_stream_from_a_recording(model):
+    kin = model.kinematics()
+    t = np.arange(40) / RATE + 5.0
+    body = np.stack([kin.positions(model.default_x)] * len(t))
+    rec = _kinect2_recording(model, t, body)
+    rec.state[10:, lay_index("ElbowLeft")] = 1  # inferred
+    rec.state[20:, lay_index("KneeLeft")] = 0  # not tracked
+    rec.positions_m[30:, lay_index("Head")] = np.nan
+    c, s = np.cos(0.3), np.sin(0.3)
+    R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+    tr = np.array([1.0, 2.0, 3.0])
+    st = make_stream(rec, sensor_id="k2_0", rotation=R, translation_m=tr, time_offset_s=0.5)
+    np.testing.assert_allclose(st.time_s, t - 0.5)
+    cam = rec.canonical(FUSED_JOINTS)
+    np.testing.assert_allclose(st.positions_m, cam @ R.T + tr)
+    np.testing.assert_allclose(st.depth_m, 2.5)  # spine base along +Z of the camera
+    np.testing.assert_allclose(st.theta_y_rad, 0.0, atol=1e-12)  # facing the camera
+    e_l, k_l, h = (FUSED_JOINTS.index(n) for n in ("elbow_l", "knee_l", "head"))
+    assert st.level[0, e_l] == 2 and st.level[10, e_l] == 1
+    assert st.level[19, k_l] == 2 and st.level[20, k_l] == 0
+    assert st.level[30, h] == 0
+    # 18 of the 25 Kinect 2 joints are given tracked (SpineShoulder, hands... are NaN)
+    n_tr = rec.tracked().sum(axis=1)
+    np.testing.assert_allclose(st.tracked_share, n_tr / 25.0)
+    assert st.tracked_share[0] == 18 / 25
+    with pytest.raises(FusionError, match="rotation"):
+        make_stream(rec, sensor_id="x", rotation=2 * np.eye(3))
+    # a fused recording of this stream runs end to end
+    res = fuse([st], model, "H")
+    assert np.isfinite(res.positions_m).all()
+
+
+def lay_index(name):
+    return load_layout("kinect2_25").index_of(name)

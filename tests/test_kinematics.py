@@ -1,0 +1,170 @@
+"""The pinocchio human model: sizes, geometry, anatomical signs, exact Jacobian, IK."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+
+from kinect_eval.errors import ModelError
+from kinect_eval.io.resources import read_toml, resolve_data_file
+from kinect_eval.kinematics import build_model, inverse_kinematics, load_model
+
+
+@pytest.fixture(scope="module")
+def model():
+    return load_model()
+
+
+def _pose(model, rng, scale=0.4):
+    """A generic pose: random angles within limits, elbows and knees flexed."""
+    x = model.default_x.copy()
+    sl = model.angle_slice
+    x[sl] = rng.uniform(-scale, scale, model.n_angles)
+    for n in ("elbow_flexion_r", "elbow_flexion_l", "knee_flexion_r", "knee_flexion_l"):
+        x[model.index(n)] = rng.uniform(0.4, 1.2)
+    x[: model.n_root] = rng.uniform(-1, 1, model.n_root)
+    x[model.length_slice] += rng.uniform(-0.01, 0.01, model.n_lengths)
+    x[~model.observable] = 0.0
+    return np.clip(x, model.lower, model.upper)
+
+
+def test_sizes_match_the_paper(model):
+    assert model.n_root == 3 and model.n_angles == 31 and model.n_lengths == 12
+    assert model.n_state == 46
+    assert len(model.point_names) == 18
+    assert set(model.point_names) == {
+        "spine_base", "spine_mid", "neck", "head", "shoulder_l", "shoulder_r", "elbow_l",
+        "elbow_r", "wrist_l", "wrist_r", "hip_l", "hip_r", "knee_l", "knee_r", "ankle_l",
+        "ankle_r", "foot_l", "foot_r",
+    }
+    # 3 root + 31 revolute + 21 length joints (9 symmetric lengths drive two each)
+    assert model.pin_model.nq == 55
+    assert len(model.dof_table) == 46
+
+
+def test_M_maps_every_joint_to_one_state(model):
+    M = model.M
+    assert np.all(np.count_nonzero(M, axis=1) == 1)
+    assert set(np.unique(np.abs(M[M != 0]))) == {1.0}
+    per_state = np.count_nonzero(M, axis=0)
+    assert np.all(per_state[: model.n_root + model.n_angles] == 1)
+    lengths = dict(zip(model.length_names, per_state[model.length_slice], strict=True))
+    assert lengths["lower_trunk"] == 1 and lengths["thigh"] == 2 and lengths["foot"] == 2
+
+
+def test_neutral_pose_geometry(model):
+    p = dict(zip(model.point_names, model.kinematics().positions(model.default_x), strict=True))
+    L = dict(zip(model.length_names, model.default_x[model.length_slice], strict=True))
+    np.testing.assert_allclose(p["spine_base"], 0, atol=1e-12)
+    np.testing.assert_allclose(p["spine_mid"], [0, L["lower_trunk"], 0], atol=1e-12)
+    np.testing.assert_allclose(p["neck"], [0, L["lower_trunk"] + L["upper_trunk"], 0],
+                               atol=1e-12)
+    # X anterior, Y superior, Z right: right joints at +Z, feet anterior of the ankles
+    np.testing.assert_allclose(p["hip_r"], [0, -L["hip_drop"], L["pelvis_half_width"]],
+                               atol=1e-12)
+    np.testing.assert_allclose(p["hip_l"], [0, -L["hip_drop"], -L["pelvis_half_width"]],
+                               atol=1e-12)
+    np.testing.assert_allclose(p["foot_l"] - p["ankle_l"], [L["foot"], 0, 0], atol=1e-12)
+    np.testing.assert_allclose(p["elbow_r"] - p["shoulder_r"], [0, -L["upper_arm"], 0],
+                               atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("angle", "point", "axis", "sign"),
+    [
+        ("knee_flexion_r", "ankle_r", 0, -1),  # knee flexion takes the ankle backwards
+        ("hip_flexion_l", "knee_l", 0, +1),  # hip flexion takes the knee forwards
+        ("elbow_flexion_l", "wrist_l", 0, +1),
+        ("shoulder_abduction_r", "elbow_r", 2, +1),  # right arm out to the right (+Z)
+        ("shoulder_abduction_l", "elbow_l", 2, -1),  # left arm out to the left
+        ("hip_abduction_r", "knee_r", 2, +1),
+        ("hip_abduction_l", "knee_l", 2, -1),
+        ("lumbar_flexion", "spine_mid", 0, +1),  # bending forwards
+        ("ankle_flexion_r", "foot_r", 1, +1),  # dorsiflexion lifts the toes
+        ("lumbar_bending", "spine_mid", 2, +1),  # bending to the right
+    ],
+)
+def test_anatomical_signs(model, angle, point, axis, sign):
+    kin = model.kinematics()
+    j = model.point_names.index(point)
+    x = model.default_x.copy()
+    p0 = kin.positions(x)[j]
+    x[model.index(angle)] = 0.3
+    p1 = kin.positions(x)[j]
+    assert sign * (p1[axis] - p0[axis]) > 0.01
+
+
+def test_jacobian_equals_finite_differences(model):
+    rng = np.random.default_rng(3)
+    kin = model.kinematics()
+    for _ in range(3):
+        x = _pose(model, rng)
+        h, H = kin.evaluate(x)
+        h, H = h.copy(), H.copy()
+        np.testing.assert_allclose(h, kin.positions(x).ravel(), atol=1e-12)
+        fd = np.zeros_like(H)
+        eps = 1e-6
+        for i in range(model.n_state):
+            d = np.zeros(model.n_state)
+            d[i] = eps
+            fd[:, i] = (kin.evaluate(x + d)[0].copy() - kin.evaluate(x - d)[0].copy()) / (2 * eps)
+        np.testing.assert_allclose(H, fd, atol=1e-7)
+        # and equals pinocchio's own per-joint Jacobian (LOCAL_WORLD_ALIGNED, rows 0:3)
+        np.testing.assert_allclose(H, kin.jacobian_local_world_aligned(x), atol=1e-12)
+
+
+def test_active_subset_evaluator(model):
+    rng = np.random.default_rng(4)
+    x = _pose(model, rng)
+    act = model.observable
+    full = model.kinematics()
+    h_full, H_full = (a.copy() for a in full.evaluate(x))
+    sub = type(full)(model, act)
+    h_sub, H_sub = sub.evaluate(x[act])
+    np.testing.assert_allclose(h_sub, h_full, atol=1e-12)
+    np.testing.assert_allclose(H_sub, H_full[:, act], atol=1e-12)
+
+
+def test_observability(model):
+    """Every observable state is seen by the 18 points at a generic pose; the one marked not
+    observable (lumbar axial rotation) is exactly redundant with the thoracic joints."""
+    rng = np.random.default_rng(5)
+    x = _pose(model, rng)
+    _, H = model.kinematics().evaluate(x)
+    obs = H[:, model.observable]
+    assert np.linalg.matrix_rank(obs, tol=1e-9) == obs.shape[1]
+    assert np.linalg.matrix_rank(H, tol=1e-9) == obs.shape[1]
+    assert list(np.array(model.state_names)[~model.observable]) == ["lumbar_rotation"]
+
+
+def test_inverse_kinematics_recovers_a_pose(model):
+    rng = np.random.default_rng(6)
+    kin = model.kinematics()
+    x_true = _pose(model, rng, scale=0.3)
+    target = kin.positions(x_true)
+    free = model.observable.copy()
+    free[model.length_slice] = False
+    x0 = model.default_x.copy()
+    x0[model.length_slice] = x_true[model.length_slice]
+    x, rms = inverse_kinematics(kin, target, x0, free=free)
+    assert rms < 1e-6
+    np.testing.assert_allclose(kin.positions(x), target, atol=1e-5)
+    assert np.all(x >= model.lower) and np.all(x <= model.upper)
+
+
+def test_model_table_errors():
+    d = read_toml(resolve_data_file("models", "colombel2020_human"))
+    bad = copy.deepcopy(d)
+    bad["angles"][0]["parent"] = "nowhere"
+    with pytest.raises(ModelError, match="undefined parent"):
+        build_model(bad, "bad.toml")
+    bad = copy.deepcopy(d)
+    bad["angles"][1]["axis"] = "w"
+    with pytest.raises(ModelError, match="axis"):
+        build_model(bad, "bad.toml")
+    bad = copy.deepcopy(d)
+    bad["lengths"][0]["default_m"] = 5.0
+    with pytest.raises(ModelError, match="default outside"):
+        build_model(bad, "bad.toml")
