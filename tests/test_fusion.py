@@ -313,6 +313,10 @@ def _kinect2_recording(model, t, pts_body, state_value=2):
         if idx is not None:
             pos[:, idx] = cam[:, j]
             state[:, idx] = state_value
+    # joints the model lacks (SpineShoulder, hands, thumbs) sit at the neck, inferred
+    rest = np.isnan(pos[0, :, 0])
+    pos[:, rest] = cam[:, FUSED_JOINTS.index("neck")][:, None, :]
+    state[:, rest] = 1
     return SkeletonRecording("kinect2", lay, np.asarray(t, float), pos, state)
 
 
@@ -350,3 +354,34 @@ def test_make_stream_from_a_recording(model):
 
 def lay_index(name):
     return load_layout("kinect2_25").index_of(name)
+
+
+def test_cli_fuse(model, tmp_path, capsys):
+    from kinect_eval.cli.main import main
+
+    from kinect_eval.io.kinect2_csv import write_kinect2_csv
+    from kinect_eval.io.tables import read_joint_centres_csv, read_segment_lengths_csv
+
+    t, x, pts = trajectory(model, 90, seed=10, amp=0.1)
+    body = (pts - pts[0, 0]) @ np.linalg.qr(np.ones((3, 3)) + np.eye(3))[0]  # any frame
+    rng = np.random.default_rng(10)
+    files = []
+    for i in range(2):
+        rec = _kinect2_recording(model, t, body + rng.normal(0, 0.01, body.shape))
+        f = tmp_path / f"k2_{i}.csv"
+        write_kinect2_csv(f, rec)
+        files.append(str(f))
+    out = tmp_path / "fused.csv"
+    lengths = tmp_path / "lengths.csv"
+    code = main(["fuse", *files, "-o", str(out), "--variant", "noH_rts",
+                 "--protocol", "colombel2020", "--lengths", str(lengths)])
+    assert code == 0, capsys.readouterr().err
+    jc = read_joint_centres_csv(out)
+    assert jc.names == FUSED_JOINTS and jc.n_frames == len(t)
+    truth = body @ np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]]).T \
+        + np.array([0.0, 0.0, 2.5])
+    assert np.linalg.norm(jc.positions_m[30:] - truth[30:], axis=2).mean() < 0.02
+    _, seg = read_segment_lengths_csv(lengths)
+    assert set(seg) == set(SEGMENTS)
+    assert main(["fuse", *files, "-o", str(out), "--variant", "bogus"]) == 1
+    assert "variant" in capsys.readouterr().err

@@ -1,0 +1,120 @@
+"""Fusion benchmark: frames of a 30 Hz recording processed per second, one process, full model.
+
+Usage: ``python bench/run_bench.py [--out reports/bench.json] [--frames 3000] [--repeats 5]``
+
+A synthetic trial made by the human model itself (smooth motion of every observable angle,
+noisy joint centres from 2 or 3 sensors with the paper's heuristic inputs) is fused with the
+paper's "Fusion H"; each figure is the best of ``--repeats`` runs (the machine is shared).
+Keys: ``ekf_frames_per_s_2_sensors``, ``ekf_frames_per_s_3_sensors`` (variant H),
+``rts_frames_per_s`` (variant H_rts, forward filter plus backward pass, 2 sensors), plus
+``gate_frames_per_s_2_sensors`` (H_gate), ``cv_frames_per_s_2_sensors`` (H_cv) and
+``rts_backward_frames_per_s`` (the backward pass alone).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from kinect_eval import ekf
+from kinect_eval.fusion import FUSED_JOINTS, SensorStream, fuse, load_model
+from kinect_eval.io.atomic import write_text
+
+RATE_HZ = 30.0
+
+
+def synthetic_streams(n_frames: int, n_sensors: int, seed: int = 0) -> list[SensorStream]:
+    model = load_model()
+    rng = np.random.default_rng(seed)
+    t = np.arange(n_frames) / RATE_HZ
+    x = np.tile(model.default_x, (n_frames, 1))
+    for i in range(model.n_root, model.n_root + model.n_angles):
+        if model.observable[i]:
+            f, ph = rng.uniform(0.1, 0.8), rng.uniform(0, 2 * np.pi)
+            x[:, i] = 0.4 * np.sin(2 * np.pi * f * t + ph)
+    for name in ("knee_flexion_r", "knee_flexion_l", "elbow_flexion_r", "elbow_flexion_l"):
+        x[:, model.index(name)] = 0.7 + 0.5 * np.sin(2 * np.pi * 0.4 * t + rng.uniform(0, 6))
+    x = np.clip(x, model.lower, model.upper)
+    kin = model.kinematics()
+    pts = np.stack([kin.positions(xx) for xx in x])
+    out = []
+    for s in range(n_sensors):
+        p = pts + rng.normal(0.0, 0.03, pts.shape)
+        level = np.where(rng.random((n_frames, 18)) < 0.9, 2, 1).astype(np.int8)
+        level[rng.random((n_frames, 18)) < 0.02] = 0
+        out.append(SensorStream(
+            f"k{s}", "kinect2", FUSED_JOINTS, t + rng.uniform(-0.005, 0.005), p, level,
+            np.full(n_frames, 2.5) + 0.3 * s, np.full(n_frames, 0.2 + 0.5 * s),
+            np.full(n_frames, 0.8),
+        ))
+    return out
+
+
+def frames_per_s(streams: list[SensorStream], variant: str, repeats: int) -> float:
+    model = load_model()
+    n = streams[0].n_frames
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fuse(streams, model, variant)
+        best = min(best, time.perf_counter() - t0)
+    return n / best
+
+
+def rts_backward_frames_per_s(n_frames: int, repeats: int) -> float:
+    model = load_model()
+    n = int(model.observable.sum())
+    rng = np.random.default_rng(1)
+    A = rng.normal(size=(n, n))
+    P = A @ A.T / n + np.eye(n)
+    Pf = np.broadcast_to(P, (n_frames, n, n)).copy()
+    xf = rng.normal(size=(n_frames, n))
+    Q = np.full((n_frames, n), 1e-3)
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        ekf.rts_smooth(xf, Pf, Q)
+        best = min(best, time.perf_counter() - t0)
+    return n_frames / best
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default="reports/bench.json")
+    ap.add_argument("--frames", type=int, default=3000)
+    ap.add_argument("--repeats", type=int, default=5)
+    a = ap.parse_args(argv)
+    two = synthetic_streams(a.frames, 2)
+    three = synthetic_streams(a.frames, 3, seed=1)
+    fuse(two[:1], load_model(), "H")  # warm-up (imports, caches)
+    res = {
+        "ekf_frames_per_s_2_sensors": frames_per_s(two, "H", a.repeats),
+        "ekf_frames_per_s_3_sensors": frames_per_s(three, "H", a.repeats),
+        "rts_frames_per_s": frames_per_s(two, "H_rts", a.repeats),
+        "gate_frames_per_s_2_sensors": frames_per_s(two, "H_gate", a.repeats),
+        "cv_frames_per_s_2_sensors": frames_per_s(two, "H_cv", max(1, a.repeats // 2)),
+        "rts_backward_frames_per_s": rts_backward_frames_per_s(a.frames, a.repeats),
+    }
+    res = {k: round(v, 1) for k, v in res.items()}
+    meta = {
+        "frames": a.frames, "rate_hz": RATE_HZ, "repeats": a.repeats, "statistic": "best",
+        "model": "colombel2020_human (46 states, 18 joint centres)",
+        "python": sys.version.split()[0], "numpy": np.__version__,
+        "machine": platform.machine(), "cpus": os.cpu_count(),
+    }
+    for k, v in res.items():
+        print(f"{k}: {v:,.0f}")
+    write_text(Path(a.out), json.dumps({**res, "meta": meta}, indent=2) + "\n")
+    print(f"written {a.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
