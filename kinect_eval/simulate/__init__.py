@@ -1,1 +1,23 @@
-"""Simulated sessions of a protocol, in the real file formats, with ground truth."""
+"""Simulated sessions of a protocol, in the real file formats, with ground truth.
+
+``simulate_session(out_dir, protocol="colombel2020", seed=0, tasks=None, repetitions=None,
+duration_s=None, mocap_rate_hz=None) -> SimulatedSession`` is the entry point (see
+:mod:`kinect_eval.simulate.api` and ``docs/simulation.md``). Modules: :mod:`.anthropometry`
+(the subject), :mod:`.truth` (skeleton and motion), :mod:`.markers`, :mod:`.sensors`,
+:mod:`.protocol`, :mod:`.session` (in-memory simulation), :mod:`.session_writer` (files),
+:mod:`.fit` (fitting the sensor models to the paper's raw columns).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+__all__ = ["SimulatedSession", "simulate_session"]
+
+
+def __getattr__(name: str) -> Any:
+    if name in __all__:
+        from kinect_eval.simulate import api
+
+        return getattr(api, name)
+    raise AttributeError(name)

@@ -1,0 +1,68 @@
+"""``simulate_session``: a complete session folder of a protocol, with ground truth."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from kinect_eval.simulate.protocol import load_protocol
+from kinect_eval.simulate.session import simulate_arrays
+from kinect_eval.simulate.session_writer import write_session
+
+
+@dataclass(frozen=True)
+class SimulatedSession:
+    """What :func:`simulate_session` wrote.
+
+    ``root`` the session folder, ``manifest_path`` its ``session.toml``, ``trials`` and
+    ``sensors`` the ids, ``time_offsets_s[trial][sensor]`` the true clock offsets (also in
+    ``truth/cameras.json``), ``n_mocap_frames[trial]``, ``stature_m`` of the subject,
+    ``elapsed_s`` the wall time of the simulation and of the writing.
+    """
+
+    root: Path
+    manifest_path: Path
+    protocol: str
+    seed: int
+    trials: tuple[str, ...]
+    sensors: tuple[str, ...]
+    time_offsets_s: dict[str, dict[str, float]]
+    n_mocap_frames: dict[str, int]
+    mocap_rate_hz: float
+    stature_m: float
+    elapsed_s: float
+
+
+def simulate_session(
+    out_dir: str | Path,
+    protocol: str | Path = "colombel2020",
+    seed: int = 0,
+    tasks: list[str] | None = None,
+    repetitions: int | None = None,
+    duration_s: float | None = None,
+    mocap_rate_hz: float | None = None,
+    *,
+    force: bool = False,
+    name: str = "S01",
+) -> SimulatedSession:
+    """Simulate ``protocol`` with ``seed`` and write the session folder ``out_dir``.
+
+    ``tasks`` (default: all of the protocol's), ``repetitions`` per task, ``duration_s`` (cap
+    of each trial's length) make small sessions; ``mocap_rate_hz`` overrides the protocol's
+    capture rate. Refuses a non-empty ``out_dir`` unless ``force``; writes all or nothing.
+    """
+    t0 = time.perf_counter()
+    proto = load_protocol(protocol)
+    arrays = simulate_arrays(proto, seed, tasks=tasks, repetitions=repetitions,
+                             duration_s=duration_s, mocap_rate_hz=mocap_rate_hz)
+    root = write_session(arrays, out_dir, name=name, force=force)
+    return SimulatedSession(
+        root=root, manifest_path=root / "session.toml", protocol=proto.name, seed=seed,
+        trials=tuple(t.id for t in arrays.trials), sensors=tuple(s.id for s in proto.sensors),
+        time_offsets_s={t.id: {k: c.offset_s for k, c in t.cameras.items()}
+                        for t in arrays.trials},
+        n_mocap_frames={t.id: int(t.mocap_time_s.size) for t in arrays.trials},
+        mocap_rate_hz=arrays.mocap_rate_hz, stature_m=arrays.subject.stature_m,
+        elapsed_s=time.perf_counter() - t0,
+    )

@@ -1,0 +1,228 @@
+"""A simulation protocol (``protocols/<name>.toml``) parsed into small frozen dataclasses.
+
+Millimetres in the file become metres here. A missing or malformed key raises
+:class:`~kinect_eval.errors.ManifestError` naming the file and the key.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from kinect_eval.errors import KinectEvalError, ManifestError
+from kinect_eval.io.resources import read_toml, resolve_data_file
+from kinect_eval.joints import RETAINED_JOINTS, SEGMENTS
+from kinect_eval.simulate.markers import MarkerModel
+
+#: placement column of the published tables for a placement in degrees
+PLACEMENT_COLUMNS = {0: "raw_0", -80: "raw_m80", 80: "raw_p80"}
+
+
+def placement_key(placement_deg: float) -> str:
+    p = int(round(placement_deg))
+    if p in PLACEMENT_COLUMNS:
+        return PLACEMENT_COLUMNS[p]
+    return f"raw_{'m' if p < 0 else 'p'}{abs(p)}"
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    name: str
+    repetitions: int
+    repetition_s: float
+    repetition_sd: float
+    amplitude_sd: float
+    rest_start_s: float
+    rest_end_s: float
+    ramp_s: float
+
+
+@dataclass(frozen=True)
+class SensorSpec:
+    id: str
+    model: str
+    placement_deg: float
+
+
+@dataclass(frozen=True)
+class SensorModel:
+    """Every parameter of one sensor model (metres, seconds, radians).
+
+    ``joint_error[column][joint] = (bias_m, slow_sd_m, tail)`` for the placement columns
+    (``raw_0``, ``raw_m80``, ``raw_p80``); ``length_error[segment] = (bias_m, sd_m, tail)``.
+    """
+
+    name: str
+    layout: str
+    sdk_version: str
+    file_format: str
+    slow_tau_s: float
+    envelope_tau_s: float
+    white_sd_m: np.ndarray
+    depth_gain_per_m: float
+    angle_gain: float
+    occlusion_gain: float
+    occlusion_torso_radius_m: float
+    occlusion_limb_radius_m: float
+    occlusion_smoothing_s: float
+    inferred_threshold: float
+    swap_view_angle_deg: float
+    direction_randomness: float
+    toward_camera_weight: float
+    other_bias_m: float
+    other_slow_m: float
+    pelvis_slow_m: float
+    spine_base_offset_m: np.ndarray
+    length_tau_s: float
+    clock_offset_mean_s: float
+    clock_offset_sd_s: float
+    clock_shared: bool
+    clock_jitter_sd_s: float
+    subordinate_delay_s: float
+    frame_loss_probability: float
+    glitch_probability: float
+    glitch_size_m: tuple[float, float]
+    bias_direction: Mapping[str, np.ndarray]
+    joint_error: Mapping[str, Mapping[str, tuple[float, float, float]]]
+    length_error: Mapping[str, tuple[float, float, float]]
+
+    @property
+    def has_state(self) -> bool:
+        return self.file_format == "kinect2_csv"
+
+
+@dataclass(frozen=True)
+class Protocol:
+    name: str
+    path: Path
+    marker_set: str
+    published: str
+    mocap_rate_hz: float
+    marker_diameter_mm: float
+    markers: MarkerModel
+    subject: Mapping[str, float]
+    tasks: tuple[TaskSpec, ...]
+    cameras: Mapping[str, Any]
+    sensors: tuple[SensorSpec, ...]
+    models: Mapping[str, SensorModel]
+    fusion: Mapping[str, Any] = field(default_factory=dict)
+
+    def task(self, name: str) -> TaskSpec:
+        for t in self.tasks:
+            if t.name == name:
+                return t
+        raise KinectEvalError(
+            f"protocol {self.name!r} has no task {name!r} (tasks: "
+            f"{', '.join(t.name for t in self.tasks)})")
+
+
+DEFAULT_JOINT_ERROR = (0.05, 0.03, 0.3)
+DEFAULT_LENGTH_ERROR = (0.02, 0.01, 0.3)
+
+
+def _get(d: Mapping[str, Any], key: str, where: str, path: Path) -> Any:
+    if key not in d:
+        raise ManifestError(f"{path}: missing key {where}{key}")
+    return d[key]
+
+
+def _model(name: str, d: Mapping[str, Any], path: Path) -> SensorModel:
+    w = f"[sensor_models.{name}]."
+
+    def g(k: str) -> Any:
+        return _get(d, k, w, path)
+
+    def f(k: str) -> float:
+        v = g(k)
+        if not isinstance(v, int | float) or isinstance(v, bool):
+            raise ManifestError(f"{path}: {w}{k} must be a number, got {v!r}")
+        return float(v)
+
+    dirs = {k: np.asarray(v, dtype=float) for k, v in dict(d.get("bias_direction", {})).items()}
+    je: dict[str, dict[str, tuple[float, float, float]]] = {}
+    for col, table in dict(d.get("joint_error", {})).items():
+        je[col] = {}
+        for j, cell in table.items():
+            if j not in RETAINED_JOINTS or len(cell) != 3:
+                raise ManifestError(f"{path}: {w}joint_error.{col}.{j}: expected one of the "
+                                    f"retained joints = [bias_mm, slow_sd_mm, tail]")
+            je[col][j] = (cell[0] / 1000.0, cell[1] / 1000.0, float(cell[2]))
+    le: dict[str, tuple[float, float, float]] = {}
+    for s, cell in dict(d.get("length_error", {})).items():
+        if s not in SEGMENTS or len(cell) != 3:
+            raise ManifestError(f"{path}: {w}length_error.{s}: expected a Table 3 segment = "
+                                f"[bias_mm, sd_mm, tail]")
+        le[s] = (cell[0] / 1000.0, cell[1] / 1000.0, float(cell[2]))
+    gs = g("glitch_size_mm")
+    return SensorModel(
+        name=name, layout=str(g("layout")), sdk_version=str(g("sdk_version")),
+        file_format=str(g("file_format")), slow_tau_s=f("slow_tau_s"),
+        envelope_tau_s=f("envelope_tau_s"),
+        white_sd_m=np.asarray(g("white_sd_mm"), dtype=float) / 1000.0,
+        depth_gain_per_m=f("depth_gain_per_m"), angle_gain=f("angle_gain"),
+        occlusion_gain=f("occlusion_gain"),
+        occlusion_torso_radius_m=f("occlusion_torso_radius_m"),
+        occlusion_limb_radius_m=f("occlusion_limb_radius_m"),
+        occlusion_smoothing_s=f("occlusion_smoothing_s"),
+        inferred_threshold=f("inferred_threshold"),
+        swap_view_angle_deg=f("swap_view_angle_deg"),
+        direction_randomness=f("direction_randomness"),
+        toward_camera_weight=f("toward_camera_weight"),
+        other_bias_m=f("other_bias_mm") / 1000.0, other_slow_m=f("other_slow_mm") / 1000.0,
+        pelvis_slow_m=f("pelvis_slow_mm") / 1000.0,
+        spine_base_offset_m=np.asarray(g("spine_base_offset_mm"), dtype=float) / 1000.0,
+        length_tau_s=f("length_tau_s"), clock_offset_mean_s=f("clock_offset_mean_s"),
+        clock_offset_sd_s=f("clock_offset_sd_s"), clock_shared=bool(g("clock_shared")),
+        clock_jitter_sd_s=f("clock_jitter_sd_s"), subordinate_delay_s=f("subordinate_delay_s"),
+        frame_loss_probability=f("frame_loss_probability"),
+        glitch_probability=f("glitch_probability"),
+        glitch_size_m=(float(gs[0]) / 1000.0, float(gs[1]) / 1000.0),
+        bias_direction=dirs, joint_error=je, length_error=le,
+    )
+
+
+def load_protocol(name_or_path: str | Path) -> Protocol:
+    """Read a protocol by shipped name (``"colombel2020"``) or path."""
+    path = resolve_data_file("", name_or_path)
+    d = read_toml(path)
+    try:
+        mo = d["mocap"]
+        markers = MarkerModel(
+            sta_sd_m=mo["soft_tissue_sd_mm"] / 1000.0, sta_tau_s=float(mo["soft_tissue_tau_s"]),
+            sta_slide_m_per_rad=mo["soft_tissue_slide_mm_per_rad"] / 1000.0,
+            white_sd_m=mo["white_sd_mm"] / 1000.0,
+            gap_rate_per_min=float(mo["gap_rate_per_marker_per_min"]),
+            gap_frames=(int(mo["gap_frames"][0]), int(mo["gap_frames"][1])),
+        )
+        tasks = tuple(TaskSpec(
+            name=t["name"], repetitions=int(t["repetitions"]),
+            repetition_s=float(t["repetition_s"]), repetition_sd=float(t["repetition_sd"]),
+            amplitude_sd=float(t["amplitude_sd"]), rest_start_s=float(t["rest_start_s"]),
+            rest_end_s=float(t["rest_end_s"]), ramp_s=float(t.get("ramp_s", 0.0)),
+        ) for t in d["tasks"])
+        sensors = tuple(SensorSpec(id=s["id"], model=s["model"],
+                                   placement_deg=float(s["placement_deg"]))
+                        for s in d["sensors"])
+        models = {k: _model(k, v, path) for k, v in d["sensor_models"].items()}
+        proto = Protocol(
+            name=str(d.get("name", path.stem)), path=path, marker_set=str(d["marker_set"]),
+            published=str(d.get("published", d.get("name", path.stem))),
+            mocap_rate_hz=float(mo["rate_hz"]),
+            marker_diameter_mm=float(mo.get("marker_diameter_mm", 14.0)), markers=markers,
+            subject={k: float(v) for k, v in d["subject"].items()}, tasks=tasks,
+            cameras=dict(d["cameras"]), sensors=sensors, models=models,
+            fusion=dict(d.get("fusion", {})),
+        )
+    except KeyError as exc:
+        raise ManifestError(f"{path}: missing key {exc.args[0]!r}") from None
+    except (TypeError, ValueError, IndexError) as exc:
+        raise ManifestError(f"{path}: malformed protocol: {exc}") from None
+    for s in proto.sensors:
+        if s.model not in proto.models:
+            raise ManifestError(f"{path}: sensor {s.id!r} uses model {s.model!r}, which has no "
+                                f"[sensor_models.{s.model}] table")
+    return proto

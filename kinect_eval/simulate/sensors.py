@@ -1,0 +1,418 @@
+"""Depth-camera models: what one Kinect 2 / Azure Kinect reports of the true skeleton.
+
+Per camera (pose from its placement), per trial:
+
+1. sample instants: a regular 30 Hz grid on the mocap clock, starting a little after the mocap
+   and stopping a little before; stamps = instant + clock offset + jitter (Kinect 2: each
+   camera unsynchronised; Azure: one shared daisy-chain offset plus the subordinate delay);
+2. each joint's *target* q = truth + systematic bias (fixed per-camera direction in the
+   segment frame mixed with a pull towards the camera, magnitude per placement and joint) +
+   slow error (:func:`~kinect_eval.simulate.noise.lowpass_noise`, amplitude times a slow
+   log-normal envelope, the occlusion gain and the depth/view-angle modulation);
+3. the tracker's own segment lengths (true + bias + slow variation) are imposed down the
+   kinematic tree (neck -> shoulders -> elbows -> wrists, spine base -> hips -> knees ->
+   ankles -> feet), each joint placed on the line from its (camera) parent towards its target;
+4. camera frame and axes of the layout; white jitter (grows as depth squared); glitches
+   (a joint jumping for one frame); Kinect 2: far-side self-occluded joints Inferred, left/right
+   swap when the body is seen from behind; lost frames dropped.
+
+Pure arrays: positions metres ``(K, J, 3)``, times seconds ``(K,)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.signal import lfilter
+
+from kinect_eval.joints import SEGMENTS, JointLayout
+from kinect_eval.simulate.anthropometry import Subject
+from kinect_eval.simulate.noise import lowpass_noise, stream
+from kinect_eval.simulate.protocol import SensorModel, placement_key
+from kinect_eval.simulate.truth import DEG, TRUTH_JOINTS, Pose, TaskTiming, pose_at, rot_x, \
+    rot_y, rot_z
+
+_AXIS_WORDS = ("left", "right", "up", "down", "forward", "backward")
+
+
+@dataclass(frozen=True)
+class CameraPose:
+    """Camera ``id`` in the lab: ``p_lab = rotation @ p_cam + position_m``.
+
+    ``rotation`` (3, 3) has the camera's axes (in the layout's convention, e.g. Kinect 2 x left,
+    y up, z forward) as columns, in lab coordinates.
+    """
+
+    id: str
+    model: str
+    placement_deg: float
+    position_m: np.ndarray
+    rotation: np.ndarray
+
+    def to_camera(self, p_lab: np.ndarray) -> np.ndarray:
+        """Lab points ``(..., 3)`` -> camera frame."""
+        return np.asarray((np.asarray(p_lab) - self.position_m) @ self.rotation)
+
+    def to_lab(self, p_cam: np.ndarray) -> np.ndarray:
+        return np.asarray(np.asarray(p_cam) @ self.rotation.T + self.position_m)
+
+
+def camera_pose(
+    sensor_id: str, model: str, placement_deg: float, axes: tuple[str, str, str], *,
+    distance_m: float, height_m: float, look_at_height_m: float, lateral_m: float,
+    jitter_deg: float, jitter_m: float, rng: np.random.Generator,
+) -> CameraPose:
+    """The true pose of a camera at ``placement_deg`` around the subject (0 in front, -80 the
+    subject's left = lab +Y), ``distance_m`` from the standing position, looking at it."""
+    th = placement_deg * DEG
+    radial = np.array([np.cos(th), -np.sin(th), 0.0])
+    tangent = np.array([np.sin(th), np.cos(th), 0.0])
+    pos = distance_m * radial + lateral_m * tangent + np.array([0.0, 0.0, height_m])
+    pos = pos + rng.normal(0.0, jitter_m, 3)
+    target = np.array([0.0, 0.0, look_at_height_m])
+    fwd = target - pos
+    fwd /= np.linalg.norm(fwd)
+    left = np.cross([0.0, 0.0, 1.0], fwd)
+    left /= np.linalg.norm(left)
+    up = np.cross(fwd, left)
+    basis = np.stack([left, up, fwd], axis=1)        # columns: left, up, forward
+    a = rng.normal(0.0, jitter_deg * DEG, 3)
+    basis = basis @ (rot_x(a[:1]) @ rot_y(a[1:2]) @ rot_z(a[2:]))[0]
+    words = {"left": basis[:, 0], "right": -basis[:, 0], "up": basis[:, 1],
+             "down": -basis[:, 1], "forward": basis[:, 2], "backward": -basis[:, 2]}
+    rot = np.stack([words[w] for w in axes], axis=1)
+    return CameraPose(id=sensor_id, model=model, placement_deg=placement_deg, position_m=pos,
+                      rotation=rot)
+
+
+@dataclass(frozen=True)
+class CameraTrial:
+    """What one camera recorded in one trial (before the file is written).
+
+    ``time_s`` (K,) stamps on the camera clock; ``instant_s`` (K,) the true mocap instants;
+    ``positions_m`` (K, J, 3) in the camera frame, layout order; ``state`` (K, J) int8
+    (Kinect 2 TrackingState; -1 without state); ``truth_m`` (K, 24, 3) the truth at the
+    instants in the lab (TRUTH_JOINTS order); ``occluded`` (K, 24) smoothed occlusion 0..1;
+    ``offset_s`` the clock offset; ``n_lost`` frames dropped; ``n_swapped`` frames swapped.
+    """
+
+    sensor_id: str
+    layout: JointLayout
+    time_s: np.ndarray
+    instant_s: np.ndarray
+    positions_m: np.ndarray
+    state: np.ndarray
+    truth_m: np.ndarray
+    occluded: np.ndarray
+    offset_s: float
+    n_lost: int
+    n_swapped: int
+    n_glitches: int
+
+
+# joint -> (segment frame carrying its bias, kinematic parent or None)
+_SEG_OF = {
+    "spine_base": "pelvis", "spine_mid": "thorax", "spine_chest": "thorax",
+    "spine_shoulder": "thorax", "neck": "thorax", "head": "head",
+}
+for _s in "lr":
+    _SEG_OF.update({f"clavicle_{_s}": "thorax", f"shoulder_{_s}": "thorax",
+                    f"elbow_{_s}": f"humerus_{_s}", f"wrist_{_s}": f"forearm_{_s}",
+                    f"hand_{_s}": f"forearm_{_s}", f"hip_{_s}": "pelvis",
+                    f"knee_{_s}": f"thigh_{_s}", f"ankle_{_s}": f"shank_{_s}",
+                    f"foot_{_s}": f"foot_{_s}"})
+#: SEGMENTS as distal joint -> (segment, proximal joint), in tree order
+_TREE = [(b, s, a) for s, (a, b) in SEGMENTS.items()]
+_TREE.sort(key=lambda t: ["shoulder", "elbow", "wrist", "hip", "knee", "ankle", "foot"].index(
+    t[0][:-2]))
+_CHAINS = {"trunk": ("neck", "spine_base", "spine_mid", "spine_chest", "spine_shoulder", "head"),
+           "arm_l": ("clavicle_l", "shoulder_l", "elbow_l", "wrist_l", "hand_l"),
+           "arm_r": ("clavicle_r", "shoulder_r", "elbow_r", "wrist_r", "hand_r"),
+           "leg_l": ("hip_l", "knee_l", "ankle_l", "foot_l"),
+           "leg_r": ("hip_r", "knee_r", "ankle_r", "foot_r")}
+_CHAIN_OF = {j: k for k, js in _CHAINS.items() for j in js}
+
+
+def _seg_dist(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """Closest approach of segments p0p1 and q0q1 (all (N, 3)): (distance, parameter on p)."""
+    d1, d2, r = p1 - p0, q1 - q0, p0 - q0
+    a = np.sum(d1 * d1, 1)
+    e = np.sum(d2 * d2, 1)
+    f = np.sum(d2 * r, 1)
+    c = np.sum(d1 * r, 1)
+    b = np.sum(d1 * d2, 1)
+    den = a * e - b * b
+    with np.errstate(invalid="ignore", divide="ignore"):
+        s = np.where(den > 1e-12, np.clip((b * f - c * e) / den, 0, 1), 0.0)
+        t = (b * s + f) / e
+        t = np.clip(t, 0, 1)
+        s = np.clip((b * t - c) / a, 0, 1)
+    cp = p0 + s[:, None] * d1
+    cq = q0 + t[:, None] * d2
+    return np.linalg.norm(cp - cq, axis=1), s
+
+
+def occlusion(pose: Pose, cam_pos: np.ndarray, torso_r: float, limb_r: float) -> np.ndarray:
+    """``(N, 24)`` bool: the line of sight from the camera to the joint passes through the
+    torso capsule (spine base - neck) or a limb capsule of another limb, before the joint."""
+    P = pose.points
+    occluders = [("trunk", P["spine_base"], P["neck"], torso_r)]
+    for s in "lr":
+        occluders += [
+            (f"leg_{s}", P[f"hip_{s}"], P[f"knee_{s}"], limb_r),
+            (f"leg_{s}", P[f"knee_{s}"], P[f"ankle_{s}"], 0.8 * limb_r),
+            (f"arm_{s}", P[f"shoulder_{s}"], P[f"elbow_{s}"], 0.8 * limb_r),
+            (f"arm_{s}", P[f"elbow_{s}"], P[f"wrist_{s}"], 0.7 * limb_r),
+        ]
+    n = pose.time_s.size
+    cam = np.broadcast_to(cam_pos, (n, 3))
+    out = np.zeros((n, len(TRUTH_JOINTS)), dtype=bool)
+    for j, name in enumerate(TRUTH_JOINTS):
+        if name == "head":
+            continue
+        tgt = pose.joints_m[:, j]
+        dist_cam = np.linalg.norm(tgt - cam, axis=1)
+        own = _CHAIN_OF[name]
+        for chain, a, b, r in occluders:
+            if chain == own or (chain == "trunk" and own == "trunk"):
+                continue
+            d, s = _seg_dist(cam, tgt, a, b)
+            out[:, j] |= (d < r) & (s < 1.0 - 0.03 / dist_cam)
+    return out
+
+
+def _first_order(x: np.ndarray, tau_frames: float) -> np.ndarray:
+    rho = float(np.exp(-1.0 / max(tau_frames, 1e-6)))
+    return np.asarray(lfilter([1 - rho], [1, -rho], x, axis=0, zi=x[:1] * rho)[0])
+
+
+def view_angle(pose: Pose, cam_pos: np.ndarray) -> np.ndarray:
+    """``(N,)`` radians: horizontal angle between the pelvis forward axis and the direction
+    from the body to the camera (0 facing the camera, pi seen from behind)."""
+    fwd = pose.frames["pelvis"][:, :, 0].copy()
+    fwd[:, 2] = 0
+    to_cam = cam_pos[None, :] - pose.points["spine_base"]
+    to_cam[:, 2] = 0
+    c = np.sum(fwd * to_cam, 1) / (np.linalg.norm(fwd, axis=1) * np.linalg.norm(to_cam, axis=1))
+    return np.asarray(np.arccos(np.clip(c, -1, 1)))
+
+
+def _prior(model: SensorModel, j: str) -> np.ndarray:
+    """Unit prior bias direction of joint ``j`` in its segment frame (zero when none)."""
+    base = j[:-2] if j[-2:] in ("_l", "_r") else j
+    prior = np.array(model.bias_direction.get(base, (0.0, 0.0, 0.0)), dtype=float)
+    if j.endswith("_r"):
+        prior = prior * np.array([1.0, -1.0, 1.0])
+    nrm = np.linalg.norm(prior)
+    return prior / nrm if nrm > 0 else prior
+
+
+def _directions(model: SensorModel, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """Per-camera bias directions (segment frame, unit mix of prior and random)."""
+    out = {}
+    for j in TRUTH_JOINTS:
+        prior = _prior(model, j)
+        v = prior + model.direction_randomness * rng.standard_normal(3)
+        out[j] = v / max(np.linalg.norm(v), 1e-9)
+    return out
+
+
+def simulate_camera(
+    seed: int,
+    trial_id: str,
+    subject: Subject,
+    timing: TaskTiming,
+    cam: CameraPose,
+    model: SensorModel,
+    layout: JointLayout,
+    *,
+    rate_hz: float,
+    distance_m: float,
+    offset_s: float,
+    start_delay_s: tuple[float, float],
+    stop_early_s: tuple[float, float],
+) -> CameraTrial:
+    """One camera's recording of one trial (see the module docstring)."""
+    rng = stream(seed, "camera", cam.id, trial_id)
+    dirs = _directions(model, stream(seed, "camera-directions", cam.id))
+    t0 = rng.uniform(*start_delay_s)
+    t1 = timing.duration_s - rng.uniform(*stop_early_s)
+    instants = t0 + np.arange(int(np.floor((t1 - t0) * rate_hz)) + 1) / rate_hz
+    pose = pose_at(subject, timing, instants)
+    n, nj = instants.size, len(TRUTH_JOINTS)
+    truth = pose.joints_m
+    col = placement_key(cam.placement_deg)
+    table = model.joint_error.get(col, {})
+    fr = rate_hz
+
+    # occlusion, view angle, depth
+    occ = occlusion(pose, cam.position_m, model.occlusion_torso_radius_m,
+                    model.occlusion_limb_radius_m).astype(float)
+    occ_s = _first_order(occ, model.occlusion_smoothing_s * fr)
+    phi = view_angle(pose, cam.position_m)
+    depth = np.linalg.norm(truth - cam.position_m, axis=2)                # (N, J)
+    g_angle = 1.0 + model.angle_gain * (np.abs(np.sin(phi)) - abs(np.sin(cam.placement_deg
+                                                                           * DEG)))
+    gain = (np.clip(g_angle, 0.3, 3.0)[:, None]
+            * np.clip(1.0 + model.depth_gain_per_m * (depth - distance_m), 0.3, 3.0)
+            * (1.0 + (model.occlusion_gain - 1.0) * occ_s))
+
+    # systematic bias + slow error -> targets q
+    slow = lowpass_noise(rng, (n, nj, 3), model.slow_tau_s * fr)
+    zc = lowpass_noise(rng, (n, len(_CHAINS)), model.envelope_tau_s * fr)
+    chain_names = list(_CHAINS)
+    q = truth.copy()
+    # the pelvis (spine base and hips) moves as one: a common error that leaves the body
+    # frame alone; the spine base itself only carries the tracker's anatomical offset
+    pelvis_err = lowpass_noise(rng, (n, 3), model.slow_tau_s * fr) * model.pelvis_slow_m
+    spine = truth[:, TRUTH_JOINTS.index("neck")] - truth[:, TRUTH_JOINTS.index("spine_base")]
+    spine_dir = spine / np.linalg.norm(spine, axis=1, keepdims=True)
+    for j, name in enumerate(TRUTH_JOINTS):
+        if name == "spine_base":
+            bias = pose.frames["pelvis"] @ model.spine_base_offset_m
+            q[:, j] += bias + pelvis_err
+            continue
+        if name.startswith("hip_"):
+            q[:, j] += pelvis_err
+        if name == "neck":
+            # the tracker's neck sits on the trunk axis, higher or lower than the mid C7-CLAV:
+            # bias and most of the slow error along the trunk (so the body frame stays put)
+            m, sd, tail = table.get(name, (model.other_bias_m, model.other_slow_m, 0.3))
+            env = np.exp(tail * zc[:, chain_names.index("trunk")] - tail * tail)
+            along = m + sd * gain[:, j] * env * slow[:, j, 0] * np.sqrt(3.0) * 0.9
+            q[:, j] += along[:, None] * spine_dir + (0.25 * sd * gain[:, j] * env)[:, None] \
+                * slow[:, j]
+            continue
+        else:
+            m, sd, tail = table.get(name, (model.other_bias_m, model.other_slow_m, 0.3))
+            seg = pose.frames[_SEG_OF[name]]
+            if name.startswith("hip_"):
+                # along the hip axis only (wider / narrower): the body frame's x axis keeps
+                # its direction; the height of the hips comes with the spine-base offset
+                u = np.einsum("nij,j->ni", seg, _prior(model, name))
+            else:
+                dvec = np.einsum("nij,j->ni", seg, dirs[name])
+                to_cam = cam.position_m - truth[:, j]
+                to_cam /= np.linalg.norm(to_cam, axis=1, keepdims=True)
+                u = dvec + model.toward_camera_weight * to_cam
+            u /= np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-9)
+            bias = m * u
+        env = np.exp(tail * zc[:, chain_names.index(_CHAIN_OF[name])] - tail * tail)
+        q[:, j] += bias + (sd * gain[:, j] * env)[:, None] * slow[:, j]
+
+    # the tracker's segment lengths, imposed down the tree
+    est = q.copy()
+    zl = lowpass_noise(rng, (n, len(SEGMENTS)), model.length_tau_s * fr)
+    zle = lowpass_noise(rng, (n, len(SEGMENTS)), model.envelope_tau_s * fr)
+    seg_names = list(SEGMENTS)
+    for child, seg, parent in _TREE:
+        jc, jp = TRUTH_JOINTS.index(child), TRUTH_JOINTS.index(parent)
+        b, sd, tail = model.length_error.get(seg, (0.0, 0.0, 0.0))
+        k = seg_names.index(seg)
+        true_len = np.linalg.norm(truth[:, jc] - truth[:, jp], axis=1)
+        env = np.exp(tail * zle[:, k] - tail * tail)
+        length = np.maximum(true_len + b + sd * env * zl[:, k], 0.02)
+        v = q[:, jc] - est[:, jp]
+        v /= np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-9)
+        shift = est[:, jp] + length[:, None] * v - q[:, jc]
+        est[:, jc] = q[:, jc] + shift
+        if child.startswith("wrist"):          # the hand follows its wrist
+            jh = TRUTH_JOINTS.index("hand" + child[-2:])
+            est[:, jh] += shift
+
+    # camera frame, white jitter, glitches
+    cam_xyz = cam.to_camera(est)                                          # (N, J, 3)
+    dfac = (np.linalg.norm(est - cam.position_m, axis=2) / distance_m) ** 2
+    cam_xyz += rng.standard_normal(cam_xyz.shape) * model.white_sd_m * dfac[:, :, None]
+    gl = rng.random((n, nj)) < model.glitch_probability
+    if gl.any():
+        dirv = rng.standard_normal((int(gl.sum()), 3))
+        dirv /= np.linalg.norm(dirv, axis=1, keepdims=True)
+        size = rng.uniform(*model.glitch_size_m, int(gl.sum()))
+        cam_xyz[gl] += dirv * size[:, None]
+
+    # Kinect 2 tracking state and the facing assumption
+    state_c = np.where(occ_s > model.inferred_threshold, 1, 2).astype(np.int8)
+    n_swapped = 0
+    if model.swap_view_angle_deg > 0:
+        back = phi > model.swap_view_angle_deg * DEG
+        n_swapped = int(back.sum())
+        if n_swapped:
+            perm = [TRUTH_JOINTS.index(_mirror(j)) for j in TRUTH_JOINTS]
+            cam_xyz[back] = cam_xyz[back][:, perm]
+            state_c[back] = state_c[back][:, perm]
+
+    # layout order; joints the canonical list lacks are derived from their neighbours
+    pos = _to_layout(cam_xyz, layout, cam, pose)
+    if model.has_state:
+        state = np.full((n, layout.n_joints), 2, dtype=np.int8)
+        for cj, name in enumerate(TRUTH_JOINTS):
+            idx = layout.canonical_index(name)
+            if idx is not None:
+                state[:, idx] = state_c[:, cj]
+        for sdk, src in _EXTRA_STATE.items():
+            if sdk in layout.joints:
+                state[:, layout.joints.index(sdk)] = state_c[:, TRUTH_JOINTS.index(src)]
+    else:
+        state = np.full((n, layout.n_joints), -1, dtype=np.int8)
+
+    # clock and lost frames
+    jitter = rng.standard_normal(n) * model.clock_jitter_sd_s
+    stamps = instants + offset_s + jitter
+    keep = rng.random(n) >= model.frame_loss_probability
+    keep[0] = keep[-1] = True
+    stamps = stamps[keep]
+    bad = np.diff(stamps) <= 0
+    if bad.any():   # jitter can never reorder frames: a camera's clock is monotonic
+        stamps = np.maximum.accumulate(stamps + np.arange(stamps.size) * 1e-7)
+    return CameraTrial(
+        sensor_id=cam.id, layout=layout, time_s=stamps, instant_s=instants[keep],
+        positions_m=pos[keep], state=state[keep], truth_m=truth[keep], occluded=occ_s[keep],
+        offset_s=float(offset_s), n_lost=int((~keep).sum()), n_swapped=n_swapped,
+        n_glitches=int(gl[keep].sum()),
+    )
+
+
+def _mirror(name: str) -> str:
+    if name.endswith("_l"):
+        return name[:-2] + "_r"
+    if name.endswith("_r"):
+        return name[:-2] + "_l"
+    return name
+
+
+_EXTRA_STATE = {"HandTipLeft": "hand_l", "ThumbLeft": "hand_l", "HandTipRight": "hand_r",
+                "ThumbRight": "hand_r", "NOSE": "head", "EYE_LEFT": "head", "EAR_LEFT": "head",
+                "EYE_RIGHT": "head", "EAR_RIGHT": "head"}
+
+
+def _to_layout(cam_xyz: np.ndarray, layout: JointLayout, cam: CameraPose, pose: Pose
+               ) -> np.ndarray:
+    """Canonical camera-frame joints -> the layout's joint order, deriving the SDK joints that
+    have no canonical name (hand tips, thumbs, face points) from the estimated neighbours."""
+    n = cam_xyz.shape[0]
+    out = np.full((n, layout.n_joints, 3), np.nan)
+    for cj, name in enumerate(TRUTH_JOINTS):
+        idx = layout.canonical_index(name)
+        if idx is not None:
+            out[:, idx] = cam_xyz[:, cj]
+
+    def c(name: str) -> np.ndarray:
+        return cam_xyz[:, TRUTH_JOINTS.index(name)]
+
+    head_rot = np.einsum("ji,njk->nik", cam.rotation, pose.frames["head"])  # head axes in cam
+    extra: dict[str, np.ndarray] = {}
+    for s, side in (("l", "Left"), ("r", "Right")):
+        hand, wrist = c(f"hand_{s}"), c(f"wrist_{s}")
+        extra[f"HandTip{side}"] = hand + 0.9 * (hand - wrist)
+        extra[f"Thumb{side}"] = hand + 0.4 * (hand - wrist) + head_rot[:, :, 0] * 0.03
+        lat = 1.0 if s == "l" else -1.0
+        extra[f"EYE_{side.upper()}"] = c("head") + head_rot @ np.array([0.08, 0.032 * lat, 0.03])
+        extra[f"EAR_{side.upper()}"] = c("head") + head_rot @ np.array([0.0, 0.075 * lat, 0.0])
+    extra["NOSE"] = c("head") + head_rot @ np.array([0.10, 0.0, 0.0])
+    for sdk, v in extra.items():
+        if sdk in layout.joints:
+            out[:, layout.joints.index(sdk)] = v
+    return out

@@ -1,0 +1,192 @@
+"""Write a simulated session as a lab would: C3D, Kinect 2 CSV, Azure JSON, manifest, truth.
+
+Every file goes through :mod:`kinect_eval.io` (the loaders' writers and the atomic helpers).
+The folder is written whole or not at all: everything is written into a hidden temporary
+folder beside ``out_dir``, which is renamed onto ``out_dir`` at the end.
+
+Layout::
+
+    session.toml
+    mocap/<trial>.c3d                      markers, mm, the marker set's labels
+    kinect2/<sensor>_<trial>.csv           the project's Kinect 2 CSV (m, TrackingState)
+    azure/<sensor>_<trial>.json            offline_processor JSON (mm, SDK 0.9.2, 26 joints)
+    truth/<trial>_joints.csv               true joint centres (mocap frame, mocap instants)
+    truth/<trial>_segments.csv             true segment lengths (Table 3 segments)
+    truth/cameras.json                     true camera poses, clock offsets, lost frames
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from kinect_eval.errors import OutputError
+from kinect_eval.io.atomic import write_text
+from kinect_eval.io.azure import write_azure_json
+from kinect_eval.io.c3d import write_c3d
+from kinect_eval.io.kinect2_csv import write_kinect2_csv
+from kinect_eval.io.session import write_manifest
+from kinect_eval.io.tables import write_joint_centres_csv, write_segment_lengths_csv
+from kinect_eval.joints import CANONICAL_JOINTS
+from kinect_eval.recordings import JointCentres, SkeletonRecording
+from kinect_eval.segments import segment_lengths
+from kinect_eval.simulate.session import SessionArrays
+from kinect_eval.simulate.truth import TRUTH_JOINTS
+
+#: joints of the truth CSV: the reference's 17 first, then the other canonical joints
+REFERENCE_ORDER = ("spine_base", "neck", "head", "shoulder_l", "shoulder_r", "elbow_l",
+                   "elbow_r", "wrist_l", "wrist_r", "hip_l", "hip_r", "knee_l", "knee_r",
+                   "ankle_l", "ankle_r", "foot_l", "foot_r")
+TRUTH_CSV_JOINTS = REFERENCE_ORDER + tuple(j for j in CANONICAL_JOINTS if j not in REFERENCE_ORDER)
+BODY_ID = {"kinect2": 72057594037931101, "azure_kinect": 1}
+
+
+def prepare_output(out_dir: Path, force: bool) -> None:
+    """Refuse a non-empty ``out_dir`` unless ``force``; a file in its place is refused."""
+    if out_dir.exists() and not out_dir.is_dir():
+        raise OutputError(f"{out_dir}: exists and is not a folder")
+    if out_dir.is_dir() and any(out_dir.iterdir()) and not force:
+        raise OutputError(f"{out_dir}: folder is not empty (use --force to replace it)")
+
+
+def _install(tmp: Path, out_dir: Path) -> None:
+    """Move the finished temporary folder onto ``out_dir`` (replacing it)."""
+    old = None
+    if out_dir.exists():
+        old = out_dir.with_name(f".{out_dir.name}.old-{os.getpid()}")
+        os.replace(out_dir, old)
+    try:
+        os.replace(tmp, out_dir)
+    except OSError:
+        if old is not None:
+            os.replace(old, out_dir)
+        raise
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def manifest(arrays: SessionArrays, name: str, files: dict[str, dict[str, str]]) -> dict[str, Any]:
+    """The session.toml structure (schema of the session issue; no time offsets)."""
+    proto = arrays.protocol
+    meas = {"marker_diameter_mm": proto.marker_diameter_mm, **arrays.subject.measurements_mm()}
+    sensors = []
+    for s in proto.sensors:
+        model = proto.models[s.model]
+        sensors.append({"id": s.id, "model": s.model, "sdk_version": model.sdk_version,
+                        "placement_deg": float(s.placement_deg)})
+    trials = [{"id": tr.id, "task": tr.timing.task, "c3d": f"mocap/{tr.id}.c3d",
+               "recordings": files[tr.id]} for tr in arrays.trials]
+    return {
+        "schema_version": 1,
+        "session": {"name": name, "protocol": _protocol_ref(arrays),
+                    "marker_set": proto.marker_set},
+        "subject_measurements": meas,
+        "sensors": sensors,
+        "trials": trials,
+    }
+
+
+def _protocol_ref(arrays: SessionArrays) -> str:
+    from kinect_eval.io.resources import data_dir
+
+    p = arrays.protocol.path.resolve()
+    if p.parent == data_dir().resolve():
+        return p.stem
+    return str(p)
+
+
+def _cameras_json(arrays: SessionArrays) -> dict[str, Any]:
+    proto = arrays.protocol
+    sensors = {}
+    for s in proto.sensors:
+        cam = arrays.cameras[s.id]
+        sensors[s.id] = {
+            "model": s.model, "placement_deg": s.placement_deg,
+            "position_m": [round(float(v), 9) for v in cam.position_m],
+            "rotation_cam_to_lab": [[round(float(v), 12) for v in row] for row in cam.rotation],
+            "convention": "p_lab = rotation_cam_to_lab @ p_cam + position_m; p_cam in metres "
+                          "in the camera's own axes (the layout's)",
+            "rate_hz": float(proto.cameras["rate_hz"]),
+            "clock_jitter_sd_s": proto.models[s.model].clock_jitter_sd_s,
+            "white_sd_m": [float(v) for v in proto.models[s.model].white_sd_m],
+        }
+    trials = {}
+    for tr in arrays.trials:
+        trials[tr.id] = {
+            sid: {"time_offset_s": round(ct.offset_s, 9), "n_frames": int(ct.time_s.size),
+                  "n_lost": ct.n_lost, "n_swapped": ct.n_swapped, "n_glitches": ct.n_glitches,
+                  "first_instant_s": round(float(ct.instant_s[0]), 9)}
+            for sid, ct in tr.cameras.items()}
+    return {"seed": arrays.seed, "protocol": proto.name,
+            "stature_m": round(arrays.subject.stature_m, 6),
+            "time_offset_meaning": "camera stamp t_cam happened at mocap time t_cam - offset",
+            "sensors": sensors, "trials": trials}
+
+
+def write_session(arrays: SessionArrays, out_dir: str | Path, *, name: str = "S01",
+                  force: bool = False) -> Path:
+    """Write the simulated session into ``out_dir`` (whole or not at all); returns the folder."""
+    out = Path(out_dir)
+    prepare_output(out, force)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+        tmp.chmod(0o755)
+    except OSError as exc:
+        raise OutputError(f"{out}: cannot create the session folder: {exc.strerror}") from None
+    try:
+        _write_all(arrays, tmp, name)
+        _install(tmp, out)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            shutil.rmtree(tmp)
+        raise
+    return out
+
+
+def _write_all(arrays: SessionArrays, root: Path, name: str) -> None:
+    proto = arrays.protocol
+    files: dict[str, dict[str, str]] = {}
+    idx = [TRUTH_JOINTS.index(j) for j in TRUTH_CSV_JOINTS]
+    for tr in arrays.trials:
+        write_c3d(root / "mocap" / f"{tr.id}.c3d", list(tr.marker_labels), tr.markers_m,
+                  arrays.mocap_rate_hz, first_frame=1, units="mm")
+        jc = JointCentres(names=TRUTH_CSV_JOINTS, time_s=tr.mocap_time_s,
+                          positions_m=tr.truth.joints_m[:, idx], frame="mocap", source="truth")
+        write_joint_centres_csv(root / "truth" / f"{tr.id}_joints.csv", jc)
+        write_segment_lengths_csv(root / "truth" / f"{tr.id}_segments.csv", tr.mocap_time_s,
+                                  segment_lengths(tr.truth.joints_m, TRUTH_JOINTS))
+        files[tr.id] = {}
+        for s in proto.sensors:
+            ct = tr.cameras[s.id]
+            model = proto.models[s.model]
+            rec = SkeletonRecording(
+                sensor_model=s.model, layout=ct.layout, time_s=ct.time_s,
+                positions_m=ct.positions_m, state=ct.state, body_id=BODY_ID.get(s.model, 1),
+                sdk_version=model.sdk_version, has_state=model.has_state)
+            if model.file_format == "kinect2_csv":
+                rel = f"kinect2/{s.id}_{tr.id}.csv"
+                write_kinect2_csv(root / rel, rec)
+            elif model.file_format == "azure_json":
+                rel = f"azure/{s.id}_{tr.id}.json"
+                write_azure_json(root / rel, rec, sdk_version=model.sdk_version)
+            else:
+                raise OutputError(f"sensor model {s.model!r}: unknown file format "
+                                  f"{model.file_format!r}")
+            files[tr.id][s.id] = rel
+    write_text(root / "truth" / "cameras.json",
+               json.dumps(_cameras_json(arrays), indent=1, sort_keys=True) + "\n")
+    write_manifest(root, manifest(arrays, name, files))
+
+
+def truth_positions(arrays: SessionArrays, trial: str) -> np.ndarray:
+    """``(N, J, 3)`` true joints of a trial in :data:`TRUTH_CSV_JOINTS` order (test helper)."""
+    tr = next(t for t in arrays.trials if t.id == trial)
+    return tr.truth.joints_m[:, [TRUTH_JOINTS.index(j) for j in TRUTH_CSV_JOINTS]]
