@@ -225,6 +225,19 @@ def test_gating_rejects_a_left_right_swap(model):
     assert gated.n_gated == int(gated.gated.sum()) and plain.n_gated == 0
 
 
+def test_gating_does_not_lock_out_a_real_jump(model):
+    """A single camera whose subject really moves 0.5 m at once: the gate rejects the first
+    frames, the predicted covariance grows, and the filter re-acquires within 0.5 s."""
+    t, x, pts = trajectory(model, 300, seed=11)
+    pts = pts.copy()
+    pts[150:] += np.array([0.5, 0.0, 0.0])
+    rng = np.random.default_rng(11)
+    res = fuse([stream("a", t, pts, 0.02, rng)], model, "noH_gate")
+    assert res.n_gated > 0
+    e = np.linalg.norm(res.positions_m - pts, axis=2).mean(axis=1)
+    assert e[165:].max() < 0.05
+
+
 def test_rts_reduces_error(model):
     t, x, pts = trajectory(model, 450, seed=8)
     rng = np.random.default_rng(8)
