@@ -99,30 +99,41 @@ def update(
 
 def project_bounds(
     x: np.ndarray, P: np.ndarray, lower: np.ndarray, upper: np.ndarray
-) -> np.ndarray:
+) -> tuple[np.ndarray, np.ndarray]:
     """Keep ``x[:len(lower)]`` within bounds by estimate projection (Simon & Chia 2002).
 
-    The violated bounds ``A`` become equality constraints and the state moves by the
+    The violated bounds ``A`` become equality constraints: the state moves by the
     ``P``-weighted least change, ``x - P[:, A] P[A, A]^-1 (x[A] - b[A])``, so states correlated
-    with a clamped one follow it (a clamped pelvis tilt moves the hips and the trunk with it,
-    keeping the joint centres) instead of jumping. A final clip guards against rounding and
-    against states whose bound is violated with zero variance. ``P`` is left unchanged.
+    with a clamped one follow it (a clamped hip rotation moves the other leg angles with it,
+    keeping the joint centres) instead of jumping, and the covariance is conditioned on the
+    constraint, ``P - P[:, A] P[A, A]^-1 P[A, :]`` (positive semi-definite, zero in the clamped
+    directions until the next prediction adds ``Q``; this keeps a smoother from undoing the
+    clamp). A final clip guards against rounding and against states whose bound is violated
+    with zero variance. Returns new arrays, or the inputs when no bound is violated.
     """
     k = lower.shape[0]
     xs = x[:k]
     A = np.flatnonzero((xs < lower) | (xs > upper))
     if A.size == 0:
-        return x
+        return x, P
     b = np.clip(xs[A], lower[A], upper[A])
     PAA = P[np.ix_(A, A)]
     out = np.array(x, dtype=float, copy=True)
+    P_new = P
     if np.all(np.diag(PAA) > 0):
         try:
-            out -= P[:, A] @ np.linalg.solve(PAA, xs[A] - b)
+            G = np.linalg.solve(PAA, P[A, :])  # P[A,A]^-1 P[A,:]
         except np.linalg.LinAlgError:
-            pass
+            G = None
+        if G is not None:
+            out -= G.T @ (xs[A] - b)
+            P_new = P - P[:, A] @ G
+            P_new += P_new.T
+            P_new *= 0.5
+            P_new[A, :] = 0.0  # exactly conditioned: no variance left along the bound
+            P_new[:, A] = 0.0
     np.clip(out[:k], lower, upper, out=out[:k])
-    return out
+    return out, P_new
 
 
 def kalman_gain(P: np.ndarray, H: np.ndarray, r: np.ndarray) -> np.ndarray:

@@ -661,7 +661,7 @@ def fuse(
                 x, P, nis_k = ekf.update(x, P, zk[rows] - h[rows], Hfull[rows], rk[rows],
                                          PHt=HP[rows].T)
             if rows.size:
-                x = ekf.project_bounds(x, P, lo, hi)
+                x, P = ekf.project_bounds(x, P, lo, hi)
                 nis[k] = nis_k / rows.size
                 n_rows[k] = rows.size
         xs[k] = x

@@ -81,14 +81,20 @@ def test_covariance_stays_spd_over_a_long_nonlinear_run():
         truth = np.clip(truth, model.lower[act], model.upper[act])
         z = kin.positions(truth).ravel() + rng.normal(0, 0.03, 54)
         x, P = ekf.predict(x, P, q)
+        if k % 50 == 0:
+            np.linalg.cholesky(P)  # the prior is positive definite
         h, H = kin.evaluate(x)
         r = np.where(rng.random(54) < 0.1, 1e2, 1e-4)  # some rows nearly ignored
         x, P, _ = ekf.update(x, P, z - h, H, r)
-        x = ekf.project_bounds(x, P, model.lower[act], model.upper[act])
+        x, P = ekf.project_bounds(x, P, model.lower[act], model.upper[act])
+        assert np.all(x >= model.lower[act]) and np.all(x <= model.upper[act])
         if k % 50 == 0 or k == 1499:
             np.testing.assert_array_equal(P, P.T)
-            assert np.linalg.eigvalsh(P).min() > 0
-            np.linalg.cholesky(P)
+            # positive definite, or semi-definite only along a bound just projected on
+            ev = np.linalg.eigvalsh(P)
+            assert ev.min() > -1e-12 * ev.max()
+            free = np.diag(P) > 0
+            np.linalg.cholesky(P[np.ix_(free, free)])
 
 
 def test_rts_equals_batch_posterior_mean(rng):
@@ -125,8 +131,11 @@ def test_rts_equals_batch_posterior_mean(rng):
 def test_project_bounds_moves_correlated_states():
     P = np.array([[1.0, 0.9], [0.9, 1.0]])
     x = np.array([2.0, 1.0])
-    out = ekf.project_bounds(x, P, np.array([-1.0, -5.0]), np.array([1.0, 5.0]))
+    lo, hi = np.array([-1.0, -5.0]), np.array([1.0, 5.0])
+    out, Pc = ekf.project_bounds(x, P, lo, hi)
     assert out[0] == 1.0
     np.testing.assert_allclose(out[1], 1.0 - 0.9 * 1.0)
-    same = ekf.project_bounds(out, P, np.array([-1.0, -5.0]), np.array([1.0, 5.0]))
-    np.testing.assert_array_equal(same, out)
+    # covariance conditioned on x0 = 1: the Schur complement
+    np.testing.assert_allclose(Pc, [[0.0, 0.0], [0.0, 1.0 - 0.81]], atol=1e-15)
+    same, Ps = ekf.project_bounds(out, Pc, lo, hi)
+    assert same is out and Ps is Pc
