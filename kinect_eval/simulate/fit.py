@@ -27,14 +27,14 @@ import dataclasses
 import math
 import sys
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 
 import numpy as np
 
 from kinect_eval.evaluate import joint_errors_m, segment_errors_m, summarise_columns, total_row
 from kinect_eval.io.atomic import write_text
 from kinect_eval.io.published import Published, load_published
-from kinect_eval.joints import RETAINED_JOINTS, SEGMENTS
+from kinect_eval.joints import RETAINED_JOINTS, SEGMENTS, JointLayout
 from kinect_eval.simulate.protocol import Protocol, load_protocol, placement_key
 from kinect_eval.simulate.session import SessionArrays, simulate_arrays
 from kinect_eval.simulate.truth import TRUTH_JOINTS
@@ -48,7 +48,9 @@ U_MAX = 2.2
 
 
 # ----------------------------------------------------------------------------- measuring
-def camera_canonical(ct_positions: np.ndarray, layout, names: tuple[str, ...]) -> np.ndarray:  # type: ignore[no-untyped-def]
+def camera_canonical(ct_positions: np.ndarray, layout: JointLayout,
+                     names: tuple[str, ...]) -> np.ndarray:
+    """``(K, len(names), 3)`` canonical joints of a camera's layout-ordered positions."""
     idx = [layout.canonical_index(n) for n in names]
     out = np.full((ct_positions.shape[0], len(names), 3), np.nan)
     for k, i in enumerate(idx):
@@ -152,8 +154,9 @@ def apply_params(proto: Protocol, jp: Mapping[str, Mapping[str, Mapping[str, tup
 
 
 def fit(
-    proto: Protocol, pub: Published, *, seed: int = 1, rounds: int = 10,
-    repetitions: int | None = None, log=print,  # type: ignore[no-untyped-def]
+    proto: Protocol, pub: Published, *, seed: int = 0, rounds: int = 12,
+    repetitions: int | None = None, tasks: list[str] | None = None,
+    log: Callable[[str], None] = print,
 ) -> tuple[Protocol, list[str]]:
     """Fit and return the protocol with fitted tables, and notes."""
     models = sorted({s.model for s in proto.sensors})
@@ -168,7 +171,7 @@ def fit(
     for r in range(rounds):
         t0 = time.time()
         cur = apply_params(proto, jp, lp)
-        sim2, sim3 = measure(simulate_arrays(cur, seed, repetitions=repetitions,
+        sim2, sim3 = measure(simulate_arrays(cur, seed, repetitions=repetitions, tasks=tasks,
                                              with_markers=False))
         worst, wcell = 0.0, ""
         for m in models:
@@ -264,8 +267,8 @@ def comparison_markdown(sim2: Mapping[str, Mapping[str, Mapping[str, Cell]]],
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--protocol", default="colombel2020")
-    ap.add_argument("--seed", type=int, default=1, help="seed of the fitting session")
-    ap.add_argument("--rounds", type=int, default=10)
+    ap.add_argument("--seed", type=int, default=0, help="seed of the fitting session")
+    ap.add_argument("--rounds", type=int, default=12)
     ap.add_argument("--check-seed", type=int, default=0,
                     help="seed of the session whose result is printed after the fit")
     ap.add_argument("--write", action="store_true", help="rewrite the protocol's fitted block")

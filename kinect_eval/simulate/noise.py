@@ -21,7 +21,9 @@ def stream(seed: int, *keys: str | int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence(words))
 
 
-def lowpass_noise(rng: np.random.Generator, shape: tuple[int, ...], tau_frames: float) -> np.ndarray:
+def lowpass_noise(
+    rng: np.random.Generator, shape: tuple[int, ...], tau_frames: float
+) -> np.ndarray:
     """Stationary, zero-mean, unit-variance smooth noise along axis 0.
 
     A Gaussian white sequence through two cascaded first-order low-pass filters of time

@@ -30,8 +30,16 @@ from kinect_eval.joints import SEGMENTS, JointLayout
 from kinect_eval.simulate.anthropometry import Subject
 from kinect_eval.simulate.noise import lowpass_noise, stream
 from kinect_eval.simulate.protocol import SensorModel, placement_key
-from kinect_eval.simulate.truth import DEG, TRUTH_JOINTS, Pose, TaskTiming, pose_at, rot_x, \
-    rot_y, rot_z
+from kinect_eval.simulate.truth import (
+    DEG,
+    TRUTH_JOINTS,
+    Pose,
+    TaskTiming,
+    pose_at,
+    rot_x,
+    rot_y,
+    rot_z,
+)
 
 _AXIS_WORDS = ("left", "right", "up", "down", "forward", "backward")
 
@@ -123,7 +131,7 @@ for _s in "lr":
                     f"knee_{_s}": f"thigh_{_s}", f"ankle_{_s}": f"shank_{_s}",
                     f"foot_{_s}": f"foot_{_s}"})
 #: SEGMENTS as distal joint -> (segment, proximal joint), in tree order
-_TREE = [(b, s, a) for s, (a, b) in SEGMENTS.items()]
+_TREE = [(dist, seg, prox) for seg, (prox, dist) in SEGMENTS.items()]
 _TREE.sort(key=lambda t: ["shoulder", "elbow", "wrist", "hip", "knee", "ankle", "foot"].index(
     t[0][:-2]))
 _CHAINS = {"trunk": ("neck", "spine_base", "spine_mid", "spine_chest", "spine_shoulder", "head"),
@@ -158,7 +166,8 @@ def occlusion(pose: Pose, cam_pos: np.ndarray, torso_r: float, limb_r: float) ->
     """``(N, 24)`` bool: the line of sight from the camera to the joint passes through the
     torso capsule (spine base - neck) or a limb capsule of another limb, before the joint."""
     P = pose.points
-    occluders = [("trunk", P["spine_base"], P["neck"], torso_r)]
+    occluders: list[tuple[str, np.ndarray, np.ndarray, float]] = [
+        ("trunk", P["spine_base"], P["neck"], torso_r)]
     for s in "lr":
         occluders += [
             (f"leg_{s}", P[f"hip_{s}"], P[f"knee_{s}"], limb_r),
@@ -176,10 +185,10 @@ def occlusion(pose: Pose, cam_pos: np.ndarray, torso_r: float, limb_r: float) ->
         dist_cam = np.linalg.norm(tgt - cam, axis=1)
         own = _CHAIN_OF[name]
         for chain, a, b, r in occluders:
-            if chain == own or (chain == "trunk" and own == "trunk"):
+            if chain == own:
                 continue
-            d, s = _seg_dist(cam, tgt, a, b)
-            out[:, j] |= (d < r) & (s < 1.0 - 0.03 / dist_cam)
+            d, s_par = _seg_dist(cam, tgt, a, b)
+            out[:, j] |= (d < r) & (s_par < 1.0 - 0.03 / dist_cam)
     return out
 
 
@@ -215,7 +224,7 @@ def _directions(model: SensorModel, rng: np.random.Generator) -> dict[str, np.nd
     for j in TRUTH_JOINTS:
         prior = _prior(model, j)
         v = prior + model.direction_randomness * rng.standard_normal(3)
-        out[j] = v / max(np.linalg.norm(v), 1e-9)
+        out[j] = v / max(float(np.linalg.norm(v)), 1e-9)
     return out
 
 
@@ -307,10 +316,10 @@ def simulate_camera(
     zl = lowpass_noise(rng, (n, len(SEGMENTS)), model.length_tau_s * fr)
     zle = lowpass_noise(rng, (n, len(SEGMENTS)), model.envelope_tau_s * fr)
     seg_names = list(SEGMENTS)
-    for child, seg, parent in _TREE:
+    for child, segname, parent in _TREE:
         jc, jp = TRUTH_JOINTS.index(child), TRUTH_JOINTS.index(parent)
-        b, sd, tail = model.length_error.get(seg, (0.0, 0.0, 0.0))
-        k = seg_names.index(seg)
+        b, sd, tail = model.length_error.get(segname, (0.0, 0.0, 0.0))
+        k = seg_names.index(segname)
         true_len = np.linalg.norm(truth[:, jc] - truth[:, jp], axis=1)
         env = np.exp(tail * zle[:, k] - tail * tail)
         length = np.maximum(true_len + b + sd * env * zl[:, k], 0.02)

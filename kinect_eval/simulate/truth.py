@@ -60,7 +60,7 @@ def mm(*rs: np.ndarray) -> np.ndarray:
     return out
 
 
-def apply(r: np.ndarray, v: np.ndarray) -> np.ndarray:
+def apply(r: np.ndarray, v: np.ndarray | list[float]) -> np.ndarray:
     """``r`` (N,3,3) times vectors ``v`` ((3,) or (N,3)) -> (N,3)."""
     v = np.broadcast_to(np.asarray(v, dtype=float), (r.shape[0], 3))
     return np.einsum("nij,nj->ni", r, v)
@@ -364,13 +364,15 @@ def pose_at(subject: Subject, timing: TaskTiming, t: np.ndarray) -> Pose:
     d = w * (rest.points["ankle_l"] - pose.points["ankle_l"]) + (1 - w) * (
         rest.points["ankle_r"] - pose.points["ankle_r"])
     out = _shift(pose, d, t)
-    # postural sway: the body leans over the feet (displacement grows with height)
-    sway = np.stack([ch["sway_x"], ch["sway_y"], np.zeros(t.size)], -1)
+    # postural sway: the whole body leans rigidly about the feet (a few mm at the hips)
     h0 = subject.lengths["hip_height"]
+    r_sway = rot_y(ch["sway_x"] / h0) @ rot_x(-ch["sway_y"] / h0)
+    centre = 0.5 * (rest.points["ankle_l"] + rest.points["ankle_r"])[0]
 
     def lean(p: np.ndarray) -> np.ndarray:
-        return p + sway * np.clip(p[:, 2:3] / h0, 0.0, 1.7)
+        return np.einsum("nij,nj->ni", r_sway, p - centre) + centre
 
     pts = {k: lean(v) for k, v in out.points.items()}
+    frames = {k: r_sway @ v for k, v in out.frames.items()}
     joints = np.stack([pts[j] for j in TRUTH_JOINTS], axis=1)
-    return Pose(time_s=t, joints_m=joints, frames=out.frames, points=pts, channels=ch)
+    return Pose(time_s=t, joints_m=joints, frames=frames, points=pts, channels=ch)
