@@ -33,6 +33,7 @@ from kinect_eval.errors import FusionError, KinectEvalError
 from kinect_eval.heuristics import body_yaw as _body_yaw
 from kinect_eval.heuristics import check_heuristic_names, sensor_weights
 from kinect_eval.heuristics import spine_base_depth as _spine_base_depth
+from kinect_eval.joints import CANONICAL_JOINTS
 from kinect_eval.kinematics import HumanModel, Kinematics, inverse_kinematics, load_model
 from kinect_eval.recordings import JointCentres, SkeletonRecording
 from kinect_eval.segments import segment_lengths
@@ -83,6 +84,11 @@ class FusionConfig:
     q_length_m_per_sqrt_s: float = 0.002
     q_root_m_per_sqrt_s: float = 0.15
     heuristics: Mapping[str, tuple[str, ...]] = field(default_factory=_default_heuristics)
+    #: per-joint multiplier of the measurement SD (``[fusion.joint_sigma_scale]``, default 1):
+    #: R per sensor *and joint*. Depth cameras track the pelvis far better than the limbs
+    #: (paper Table 2: hips 17-38 mm against 40-300 mm elsewhere), and the evaluation's body
+    #: frame hangs on the hip line, so the pelvis joints deserve a smaller R.
+    joint_sigma_scale: Mapping[str, float] = field(default_factory=dict)
     # beyond the paper's keys (documented in docs/fusion.md)
     cv_q_angle_rad_per_s_per_sqrt_s: float = 5.0
     cv_q_root_m_per_s_per_sqrt_s: float = 3.0
@@ -103,6 +109,10 @@ class FusionConfig:
             v = getattr(self, k)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise KinectEvalError(f"[fusion] {k} must be a positive number, got {v!r}")
+        for j, v in self.joint_sigma_scale.items():
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise KinectEvalError(
+                    f"[fusion.joint_sigma_scale] {j} must be a positive number, got {v!r}")
         if not 0.0 < self.w_theta_min <= 1.0:
             raise KinectEvalError("[fusion] w_theta_min must be in ]0, 1]")
         if not 0.0 < self.gate_probability < 1.0:
@@ -134,6 +144,14 @@ class FusionConfig:
                         raise KinectEvalError(f"[fusion.heuristics] {model} must be a list")
                     h[model] = check_heuristic_names(names, f"[fusion.heuristics] {model}")
                 kw[key] = h
+            elif key == "joint_sigma_scale":
+                if not isinstance(value, Mapping):
+                    raise KinectEvalError("[fusion.joint_sigma_scale] must be a table")
+                unknown = sorted(set(value) - set(CANONICAL_JOINTS))
+                if unknown:
+                    raise KinectEvalError(
+                        f"[fusion.joint_sigma_scale]: unknown joint(s) {', '.join(unknown)}")
+                kw[key] = {str(j): v for j, v in value.items()}
             elif key == "placements_deg":
                 try:
                     kw[key] = tuple(float(v) for v in value)
@@ -469,6 +487,9 @@ def _sensor_information(
         for level, v in var.items():
             inv[(lev == level) & finite] = 1.0 / v
         inv *= w[:, None]
+        if cfg.joint_sigma_scale:
+            scale = np.array([cfg.joint_sigma_scale.get(nm, 1.0) for nm in names])
+            inv /= scale[None, :] ** 2
         info[s] = np.repeat(inv, 3, axis=1)
         z[s] = np.where(np.isfinite(pos), pos, 0.0).reshape(N, 3 * J)
         weights[s] = np.where(inv.any(axis=1), w, 0.0)

@@ -401,3 +401,26 @@ def test_cli_fuse(model, tmp_path, capsys):
     assert set(seg) == set(SEGMENTS)
     assert main(["fuse", *files, "-o", str(out), "--variant", "bogus"]) == 1
     assert "variant" in capsys.readouterr().err
+
+
+def test_joint_sigma_scale_weights_a_joint_between_sensors(model):
+    """A joint whose R is scaled down in one sensor only is pulled toward that sensor."""
+    t, x, pts = trajectory(model, 120, seed=8)
+    rng = np.random.default_rng(8)
+    a = stream("a", t, pts, 0.0, rng)
+    b = stream("b", t, pts, 0.0, rng)
+    k = FUSED_JOINTS.index("hip_l")
+    b.positions_m[:, k, 0] += 0.05  # b disagrees on the left hip by 5 cm
+    plain = fuse([a, b], model, "noH")
+    cfg = FusionConfig.from_mapping({"joint_sigma_scale": {"hip_l": 0.2}})
+    scaled = fuse([a, b], model, "noH", cfg)
+    # same scale on both sensors: the fused measurement is still the midpoint, but the
+    # hip now dominates the fit, so the model's hip moves toward that midpoint
+    mid = pts[60:, k] + np.array([0.025, 0.0, 0.0])
+    d_plain = np.linalg.norm(plain.positions_m[60:, k] - mid, axis=1).mean()
+    d_scaled = np.linalg.norm(scaled.positions_m[60:, k] - mid, axis=1).mean()
+    assert d_scaled < d_plain
+    with pytest.raises(KinectEvalError, match="unknown joint"):
+        FusionConfig.from_mapping({"joint_sigma_scale": {"hip_left": 0.2}})
+    with pytest.raises(KinectEvalError, match="positive"):
+        FusionConfig.from_mapping({"joint_sigma_scale": {"hip_l": 0.0}})
