@@ -236,7 +236,9 @@ def replace_block(text: str, block: str) -> str:
 
 def comparison_markdown(sim2: Mapping[str, Mapping[str, Mapping[str, Cell]]],
                         sim3: Mapping[str, Mapping[str, Cell]], pub: Published) -> str:
-    """Simulated beside published, cell by cell (Markdown tables)."""
+    """Simulated beside published, cell by cell (Markdown tables); a lost published cell shows
+    the derived target the fit used, in brackets."""
+    derived, _, _ = targets(pub, list(sim2))
     lines: list[str] = []
     for m in sim2:
         lines += [f"#### Table 2, {m}, raw", "",
@@ -248,7 +250,9 @@ def comparison_markdown(sim2: Mapping[str, Mapping[str, Mapping[str, Cell]]],
                 s = sim2[m].get(c, {}).get(j)
                 p = pub.table2(m, c, j)
                 row.append(f"{s[0]:.0f} ± {s[1]:.0f}" if s else "")
-                row.append(f"{p[0]:.0f} ± {p[1]:.0f}" if p else "(lost)")
+                d = derived.get(m, {}).get(c, {}).get(j)
+                row.append(f"{p[0]:.0f} ± {p[1]:.0f}" if p else
+                           f"(lost; target {d[0]:.0f} ± {d[1]:.0f})" if d else "(lost)")
             lines.append("| " + " | ".join(row) + " |")
         lines.append("")
     for m in sim3:
@@ -272,11 +276,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--check-seed", type=int, default=0,
                     help="seed of the session whose result is printed after the fit")
     ap.add_argument("--write", action="store_true", help="rewrite the protocol's fitted block")
+    ap.add_argument("--check-only", action="store_true",
+                    help="no fit: simulate the protocol as shipped and print the comparison")
     a = ap.parse_args(argv)
     proto = load_protocol(a.protocol)
     pub = load_published(proto.published)
-    fitted, notes = fit(proto, pub, seed=a.seed, rounds=a.rounds)
-    if a.write:
+    if a.check_only:
+        fitted = proto
+    else:
+        fitted, notes = fit(proto, pub, seed=a.seed, rounds=a.rounds)
+    if a.write and not a.check_only:
         text = proto.path.read_text(encoding="utf-8")
         write_text(proto.path, replace_block(text, render_fitted(fitted, a.seed, notes)))
         print(f"wrote the fitted block of {proto.path}")
