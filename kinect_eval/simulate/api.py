@@ -8,7 +8,7 @@ from pathlib import Path
 
 from kinect_eval.simulate.protocol import load_protocol
 from kinect_eval.simulate.session import simulate_arrays
-from kinect_eval.simulate.session_writer import write_session
+from kinect_eval.simulate.session_writer import prepare_output, write_session
 
 
 @dataclass(frozen=True)
@@ -53,6 +53,7 @@ def simulate_session(
     capture rate. Refuses a non-empty ``out_dir`` unless ``force``; writes all or nothing.
     """
     t0 = time.perf_counter()
+    prepare_output(Path(out_dir), force)          # refuse early, before any long work
     proto = load_protocol(protocol)
     arrays = simulate_arrays(proto, seed, tasks=tasks, repetitions=repetitions,
                              duration_s=duration_s, mocap_rate_hz=mocap_rate_hz)
