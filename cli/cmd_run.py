@@ -66,15 +66,23 @@ def parse_placements(text: str | None) -> tuple[float, ...] | None:
 @click.option("--placements", default=None,
               help="Comma-separated placements (deg) of the cameras to fuse (default from the "
                    "protocol: -80,80).")
+@click.option("--calibration", type=click.Choice(["cameras", "mocap"]), default="cameras",
+              show_default=True,
+              help="Fused cameras into one frame: Procrustes between their skeletons (the "
+                   "paper's) or through each camera's registration to the mocap frame.")
+@click.option("--max-offset-s", type=click.FloatRange(min=0.0, min_open=True), default=None,
+              help="Search window of the clock-offset estimate (default from the protocol).")
 @click.option("--force", is_flag=True, help="Replace the contents of a non-empty --out folder.")
 @click.option("--quiet", is_flag=True, help="No progress bars.")
 def command(session_dir: Path, out_dir: Path | None, frame: str, jobs: int,
-            variants: str | None, placements: str | None, force: bool, quiet: bool) -> None:
+            variants: str | None, placements: str | None, calibration: str,
+            max_offset_s: float | None, force: bool, quiet: bool) -> None:
     """Evaluate every camera of SESSION_DIR against the mocap reference, fuse, and report."""
     if out_dir is None:
         out_dir = session_dir.parent / f"{session_dir.name}-results"
     opts = RunOptions(frame=frame, jobs=jobs, variants=parse_variants(variants),
-                      placements_deg=parse_placements(placements))
+                      placements_deg=parse_placements(placements), calibration=calibration,
+                      max_offset_s=max_offset_s)
     bars = _Bars(not quiet)
     try:
         result = run_session(session_dir, out_dir, opts, force=force, progress=bars)

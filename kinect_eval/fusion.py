@@ -89,6 +89,12 @@ class FusionConfig:
     #: (paper Table 2: hips 17-38 mm against 40-300 mm elsewhere), and the evaluation's body
     #: frame hangs on the hip line, so the pelvis joints deserve a smaller R.
     joint_sigma_scale: Mapping[str, float] = field(default_factory=dict)
+    #: joints whose R ignores the tracking state (an Inferred / LOW joint counts as tracked;
+    #: ``[fusion] state_blind_joints``). A side camera marks the far hip Inferred, so with the
+    #: state each hip would come from a different camera and the hip line, hence the body
+    #: frame, would mix two cameras' frames and biases (1 cm between them tilts it by 4°).
+    #: The pelvis is rigid: take it whole from every camera.
+    state_blind_joints: tuple[str, ...] = ()
     # beyond the paper's keys (documented in docs/fusion.md)
     cv_q_angle_rad_per_s_per_sqrt_s: float = 5.0
     cv_q_root_m_per_s_per_sqrt_s: float = 3.0
@@ -144,6 +150,14 @@ class FusionConfig:
                         raise KinectEvalError(f"[fusion.heuristics] {model} must be a list")
                     h[model] = check_heuristic_names(names, f"[fusion.heuristics] {model}")
                 kw[key] = h
+            elif key == "state_blind_joints":
+                if isinstance(value, str) or not isinstance(value, Sequence):
+                    raise KinectEvalError("[fusion] state_blind_joints must be a list of joints")
+                unknown = sorted(set(value) - set(CANONICAL_JOINTS))
+                if unknown:
+                    raise KinectEvalError(
+                        f"[fusion] state_blind_joints: unknown joint(s) {', '.join(unknown)}")
+                kw[key] = tuple(str(j) for j in value)
             elif key == "joint_sigma_scale":
                 if not isinstance(value, Mapping):
                     raise KinectEvalError("[fusion.joint_sigma_scale] must be a table")
@@ -470,6 +484,8 @@ def _sensor_information(
             if c >= 0:
                 pos[:, j] = st.positions_m[idx, c]
                 lev[:, j] = st.level[idx, c]
+                if names[j] in cfg.state_blind_joints:
+                    lev[:, j] = np.where(lev[:, j] > 0, TRACKED, lev[:, j])
         which: tuple[str, ...] = ()
         if variant.heuristics:
             if st.sensor_model not in cfg.heuristics:

@@ -69,6 +69,11 @@ class RunOptions:
     placements_deg : placements of the cameras fused per sensor model; None = the protocol's
         ``[fusion].placements_deg`` (the paper's −80° and +80°).
     hip_method : ``"bell"`` (the paper's) or ``"harrington"``.
+    max_offset_s : search window of the clock-offset estimate; None = the protocol's
+        ``[alignment].max_offset_s`` (default 1 s).
+    calibration : how the fused cameras are brought into one frame: ``"cameras"`` (the
+        paper's: each camera onto the first by weighted Procrustes on their skeletons) or
+        ``"mocap"`` (each camera registered to the mocap reference, the transforms composed).
     """
 
     frame: str = "body"
@@ -76,6 +81,8 @@ class RunOptions:
     variants: tuple[str, ...] | None = None
     placements_deg: tuple[float, ...] | None = None
     hip_method: str = "bell"
+    max_offset_s: float | None = None
+    calibration: str = "cameras"
 
 
 @dataclass
@@ -149,6 +156,7 @@ class _Context:
     session_dir: str
     options: RunOptions
     fusion_mapping: dict[str, Any]
+    max_offset_s: float
 
 
 def _load_session(session_dir: str | Path) -> Any:
@@ -169,12 +177,24 @@ def check_session(session_dir: str | Path) -> Any:
     return session
 
 
-def _protocol_fusion_mapping(session: Any) -> dict[str, Any]:
+DEFAULT_MAX_OFFSET_S = 1.0
+
+
+def _protocol_tables(session: Any) -> tuple[dict[str, Any], float]:
+    """The protocol's ``[fusion]`` table and its ``[alignment].max_offset_s``."""
     from kinect_eval.io.resources import read_toml
 
     protocol = read_toml(session.protocol_path)
     fusion = protocol.get("fusion", {})
-    return dict(fusion) if isinstance(fusion, dict) else {}
+    align = protocol.get("alignment", {})
+    if not isinstance(align, dict) or set(align) - {"max_offset_s"}:
+        raise KinectEvalError(f"{session.protocol_path}: [alignment] may only hold "
+                              "max_offset_s")
+    max_off = align.get("max_offset_s", DEFAULT_MAX_OFFSET_S)
+    if isinstance(max_off, bool) or not isinstance(max_off, int | float) or max_off <= 0:
+        raise KinectEvalError(f"{session.protocol_path}: [alignment] max_offset_s must be a "
+                              f"positive number of seconds, got {max_off!r}")
+    return (dict(fusion) if isinstance(fusion, dict) else {}), float(max_off)
 
 
 def _fusion_config(mapping: dict[str, Any]) -> Any:
@@ -242,9 +262,9 @@ def evaluate_trial(ctx: _Context, trial_index: int) -> TrialResult:
         if s.id in trial.time_offsets_s:
             offsets[s.id] = (float(trial.time_offsets_s[s.id]), "manifest", float("nan"), True)
         else:
-            est = estimate_offset_between(ref, rec)
-            offsets[s.id] = (float(est.offset_s), "estimated", float(est.quality),
-                             bool(est.trustworthy))
+            off_est = estimate_offset_between(ref, rec, max_lag_s=ctx.max_offset_s)
+            offsets[s.id] = (float(off_est.offset_s), "estimated", float(off_est.quality),
+                             bool(off_est.trustworthy))
     timings["time_alignment"] = time.perf_counter() - t1
 
     # Registration of every camera to the mocap frame: used for --frame world and to write
@@ -298,20 +318,28 @@ def evaluate_trial(ctx: _Context, trial_index: int) -> TrialResult:
         streams = [make_stream(recs[anchor.id], sensor_id=anchor.id,
                                time_offset_s=offsets[anchor.id][0])]
         calibration[anchor.id]["fusion_anchor"] = True
-        for other in chosen[1:]:
-            cal = calibrate_skeletons(
-                recs[anchor.id], recs[other.id],
-                time_offset_b_s=offsets[other.id][0] - offsets[anchor.id][0],
-            )
-            calibration[other.id].update({
-                "to_anchor": anchor.id, "residual_mm": float(cal.residual_mm),
-                "frames_used": int(cal.frames_used), "converged": bool(cal.converged),
-            })
-            streams.append(make_stream(
-                recs[other.id], sensor_id=other.id, rotation=np.asarray(cal.rotation),
-                translation_m=np.asarray(cal.translation_m), time_offset_s=offsets[other.id][0],
-            ))
         rot_a, tr_a = to_mocap[anchor.id]
+        for other in chosen[1:]:
+            if opts.calibration == "mocap":
+                rot_b, tr_b = to_mocap[other.id]
+                rot = rot_a.T @ rot_b
+                trans = rot_a.T @ (tr_b - tr_a)
+                calibration[other.id].update({"to_anchor": anchor.id, "via": "mocap"})
+            else:
+                cal = calibrate_skeletons(
+                    recs[anchor.id], recs[other.id],
+                    time_offset_b_s=offsets[other.id][0] - offsets[anchor.id][0],
+                )
+                rot, trans = np.asarray(cal.rotation), np.asarray(cal.translation_m)
+                calibration[other.id].update({
+                    "to_anchor": anchor.id, "via": "skeletons",
+                    "residual_mm": float(cal.residual_mm), "frames_used": int(cal.frames_used),
+                    "converged": bool(cal.converged),
+                })
+            streams.append(make_stream(
+                recs[other.id], sensor_id=other.id, rotation=rot, translation_m=trans,
+                time_offset_s=offsets[other.id][0],
+            ))
         for variant in _variants(ctx):
             res = fuse(streams, model, variant=variant, config=config)
             names = list(res.names)
@@ -420,14 +448,15 @@ def build_tables(trials: Sequence[TrialResult]) -> dict[str, pd.DataFrame]:
 
     imp: list[dict[str, Any]] = []
     totals = table2[table2["joint"] == "total"]
-    for _, f in totals[totals["source"] == "fusion"].iterrows():
-        raws = totals[(totals["source"] == "raw") & (totals["sensor_model"] == f["sensor_model"])]
+    for _, frow in totals[totals["source"] == "fusion"].iterrows():
+        raws = totals[(totals["source"] == "raw")
+                      & (totals["sensor_model"] == frow["sensor_model"])]
         for _, r in raws.iterrows():
             imp.append({
-                "sensor_model": f["sensor_model"], "variant": f["variant"],
+                "sensor_model": frow["sensor_model"], "variant": frow["variant"],
                 "placement_deg": r["placement_deg"], "raw_total_mm": r["mean_mm"],
-                "fused_total_mm": f["mean_mm"],
-                "improvement_pct": improvement_pct(r["mean_mm"], f["mean_mm"]),
+                "fused_total_mm": frow["mean_mm"],
+                "improvement_pct": improvement_pct(r["mean_mm"], frow["mean_mm"]),
             })
     improvements = pd.DataFrame(imp, columns=["sensor_model", "variant", "placement_deg",
                                               "raw_total_mm", "fused_total_mm",
@@ -455,11 +484,11 @@ def build_tables(trials: Sequence[TrialResult]) -> dict[str, pd.DataFrame]:
     for (model, variant), fs in fus.items():
         for f in fs:
             lengths_rows.append(_long_lengths(model, variant, f.seg_len_m))
-    lengths = (pd.concat(lengths_rows, ignore_index=True) if lengths_rows else
-               pd.DataFrame(columns=["sensor_model", "series", "segment", "length_m"]))
+    lengths_long = (pd.concat(lengths_rows, ignore_index=True) if lengths_rows else
+                    pd.DataFrame(columns=["sensor_model", "series", "segment", "length_m"]))
     return {"table2": table2, "table3": table3, "improvements": improvements,
             "table2_by_trial": pd.DataFrame(by2), "table3_by_trial": pd.DataFrame(by3),
-            "lengths": lengths}
+            "lengths": lengths_long}
 
 
 def _long_lengths(model: str, series: str, lengths_m: np.ndarray) -> pd.DataFrame:
@@ -558,10 +587,16 @@ def run_session(
         _check_out_dir(Path(out_dir), session_dir, force)
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
+    if opts.calibration not in ("cameras", "mocap"):
+        raise KinectEvalError(f"calibration must be 'cameras' or 'mocap', not "
+                              f"{opts.calibration!r}")
     session = check_session(session_dir)
-    mapping = _protocol_fusion_mapping(session)
+    mapping, max_off = _protocol_tables(session)
     config = _fusion_config(mapping)  # bad [fusion] keys fail here, before long work
-    ctx = _Context(session_dir=str(session_dir), options=opts, fusion_mapping=mapping)
+    if opts.max_offset_s is not None:
+        max_off = float(opts.max_offset_s)
+    ctx = _Context(session_dir=str(session_dir), options=opts, fusion_mapping=mapping,
+                   max_offset_s=max_off)
     variants = _variants(ctx)
     from kinect_eval.fusion import parse_variant
 
@@ -590,7 +625,7 @@ def run_session(
     tables = build_tables(trials)
     summary = _summary(session, trials, opts, variants)
     parameters = {
-        "options": {**asdict(opts), "variants": list(variants)},
+        "options": {**asdict(opts), "variants": list(variants), "max_offset_s": max_off},
         "fusion": _jsonable(asdict(config)) if hasattr(config, "__dataclass_fields__")
         else _jsonable(mapping),
         "protocol": str(session.protocol_path),

@@ -374,7 +374,6 @@ def lay_index(name):
 
 def test_cli_fuse(model, tmp_path, capsys):
     from kinect_eval.cli.main import main
-
     from kinect_eval.io.kinect2_csv import write_kinect2_csv
     from kinect_eval.io.tables import read_joint_centres_csv, read_segment_lengths_csv
 
@@ -424,3 +423,23 @@ def test_joint_sigma_scale_weights_a_joint_between_sensors(model):
         FusionConfig.from_mapping({"joint_sigma_scale": {"hip_left": 0.2}})
     with pytest.raises(KinectEvalError, match="positive"):
         FusionConfig.from_mapping({"joint_sigma_scale": {"hip_l": 0.0}})
+
+
+def test_state_blind_joints_count_inferred_as_tracked(model):
+    """With the state, the sensor whose hip is Inferred hardly counts; state-blind, both do."""
+    t, x, pts = trajectory(model, 90, seed=9)
+    rng = np.random.default_rng(9)
+    a = stream("a", t, pts, 0.0, rng)
+    b = stream("b", t, pts, 0.0, rng)
+    k = FUSED_JOINTS.index("hip_r")
+    b.positions_m[:, k, 2] += 0.04
+    a.level[:, k] = 1  # a: right hip Inferred
+    with_state = fuse([a, b], model, "noH")
+    blind = fuse([a, b], model, "noH",
+                 FusionConfig.from_mapping({"state_blind_joints": ["hip_r"]}))
+    # b's shifted hip wins when a's is Inferred; state-blind, the two are averaged
+    off_state = (with_state.positions_m[45:, k, 2] - pts[45:, k, 2]).mean()
+    off_blind = (blind.positions_m[45:, k, 2] - pts[45:, k, 2]).mean()
+    assert off_blind < off_state
+    with pytest.raises(KinectEvalError, match="unknown joint"):
+        FusionConfig.from_mapping({"state_blind_joints": ["pelvis"]})

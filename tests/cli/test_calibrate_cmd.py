@@ -3,10 +3,10 @@ import json
 import re
 
 import numpy as np
-from kinect_eval.cli.main import main
 from scipy.spatial.transform import Rotation
 
 from kinect_eval.calibration import apply_transform, invert_transform
+from kinect_eval.cli.main import main
 from kinect_eval.io.azure import load_azure_csv, write_azure_csv
 from kinect_eval.io.kinect2_csv import write_kinect2_csv
 from kinect_eval.io.resources import load_layout

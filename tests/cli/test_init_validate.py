@@ -7,8 +7,8 @@ import tomllib
 from pathlib import Path
 
 import pytest
-from kinect_eval.cli.main import main
 
+from kinect_eval.cli.main import main
 from kinect_eval.io.session import load_session
 
 pytest.importorskip("kinect_eval.io.detect")

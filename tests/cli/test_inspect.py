@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from kinect_eval.cli.main import main
 
+from kinect_eval.cli.main import main
 from kinect_eval.io.azure import write_azure_csv
 from kinect_eval.io.c3d import write_c3d
 from kinect_eval.io.resources import load_layout

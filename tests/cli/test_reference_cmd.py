@@ -1,8 +1,8 @@
 import numpy as np
 import pandas as pd
 import pytest
-from kinect_eval.cli.main import main
 
+from kinect_eval.cli.main import main
 from kinect_eval.io.markersets import load_marker_set
 from kinect_eval.io.tables import read_joint_centres_csv, read_segment_lengths_csv
 from kinect_eval.recordings import MarkerRecording

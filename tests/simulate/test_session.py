@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from kinect_eval.cli.main import main
 
+from kinect_eval.cli.main import main
 from kinect_eval.errors import KinectEvalError, OutputError
 from kinect_eval.io.c3d import load_c3d
 from kinect_eval.io.detect import load_any

@@ -1,0 +1,157 @@
+"""End to end: a small simulated session through ``kinect-eval run`` (issue 7's tests)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from kinect_eval.cli.main import main
+from kinect_eval.io.detect import load_skeleton
+from kinect_eval.io.session import load_session
+from kinect_eval.io.tables import read_joint_centres_csv
+from kinect_eval.joints import RETAINED_JOINTS
+from kinect_eval.simulate import simulate_session
+
+TASKS = ["squat", "waving"]
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("sim") / "session"
+    simulate_session(root, protocol="colombel2020", seed=7, tasks=TASKS, repetitions=2)
+    return root
+
+
+@pytest.fixture(scope="module")
+def run1(session, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("out") / "run1"
+    assert main(["run", str(session), "--out", str(out), "--quiet"]) == 0
+    return out
+
+
+def _independent_body(p: np.ndarray, names: list[str]) -> np.ndarray:
+    """Body frame written again here, independently of kinect_eval.bodyframe."""
+    o = p[:, names.index("spine_base")]
+    x = p[:, names.index("hip_l")] - p[:, names.index("hip_r")]
+    x /= np.linalg.norm(x, axis=1, keepdims=True)
+    up = p[:, names.index("neck")] - o
+    y = up - (up * x).sum(axis=1, keepdims=True) * x
+    y /= np.linalg.norm(y, axis=1, keepdims=True)
+    z = np.cross(x, y)
+    rel = p - o[:, None]
+    return np.stack([(rel * a[:, None]).sum(axis=2) for a in (x, y, z)], axis=2)
+
+
+def test_tables_have_the_contract_columns(run1):
+    t2 = pd.read_csv(run1 / "table2_joint_errors.csv")
+    assert list(t2.columns) == ["sensor_model", "source", "placement_deg", "variant", "joint",
+                                "mean_mm", "sd_mm", "n_frames"]
+    assert set(t2["joint"]) == set(RETAINED_JOINTS) | {"total"}
+    assert set(t2["sensor_model"]) == {"kinect2", "azure_kinect"}
+    fused = t2[t2["source"] == "fusion"]
+    assert {"H", "noH"} <= set(fused["variant"])
+    raw = t2[t2["source"] == "raw"]
+    assert set(raw["placement_deg"]) == {-80.0, 0.0, 80.0}
+    t3 = pd.read_csv(run1 / "table3_segment_lengths.csv")
+    assert {"segment", "mean_mm", "sd_mm", "length_sd_mm", "n_frames"} <= set(t3.columns)
+    assert len(set(t3["segment"]) - {"total"}) == 14
+    imp = pd.read_csv(run1 / "improvements.csv")
+    assert {"sensor_model", "variant", "placement_deg", "improvement_pct"} <= set(imp.columns)
+    for name in ("figure4_segment_lengths.pdf", "figure4_segment_lengths.png", "report.pdf",
+                 "run.json", "table2_by_task.csv", "table2_by_trial.csv"):
+        assert (run1 / name).stat().st_size > 0
+    assert list((run1 / "fused").glob("*_kinect2_H.c3d"))
+
+
+def test_raw_errors_match_an_independent_computation(session, run1):
+    """Raw Table 2 cells against body-frame errors computed here from the truth files."""
+    s = load_session(session)
+    cams = json.loads((session / "truth" / "cameras.json").read_text())
+    t2 = pd.read_csv(run1 / "table2_joint_errors.csv")
+    errs: dict[str, list[np.ndarray]] = {}
+    for trial in s.trials:
+        truth = read_joint_centres_csv(session / "truth" / f"{trial.id}_joints.csv")
+        names = list(truth.names)
+        for sensor in s.sensors:
+            rec = load_skeleton(trial.recordings[sensor.id])
+            off = cams["trials"][trial.id][sensor.id]["time_offset_s"]
+            t = rec.time_s - off
+            ok = (t >= truth.time_s[0]) & (t <= truth.time_s[-1])
+            ref = np.stack([[np.interp(t[ok], truth.time_s, truth.positions_m[:, j, a])
+                             for a in range(3)] for j in range(len(names))], axis=0)
+            ref = ref.transpose(2, 0, 1)
+            cam = rec.canonical(names)[ok]
+            e = np.linalg.norm(_independent_body(cam, names) - _independent_body(ref, names),
+                               axis=2)
+            errs.setdefault(sensor.id, []).append(e[:, [names.index(j) for j in RETAINED_JOINTS]])
+    for sensor in s.sensors:
+        e = np.concatenate(errs[sensor.id]) * 1000
+        mine = np.nanmean(e, axis=0)
+        rows = t2[(t2["source"] == "raw") & (t2["sensor_model"] == sensor.model)
+                  & (t2["placement_deg"] == sensor.placement_deg)].set_index("joint")
+        got = rows.loc[list(RETAINED_JOINTS), "mean_mm"].to_numpy()
+        # reference from markers vs truth (< 5 mm) and estimated vs true clock offsets
+        np.testing.assert_allclose(got, mine, atol=12.0, err_msg=sensor.id)
+        assert abs(rows.loc["total", "mean_mm"] - mine.mean()) < 5.0, sensor.id
+
+
+def test_fusion_beats_each_raw_side_camera(run1):
+    t2 = pd.read_csv(run1 / "table2_joint_errors.csv")
+    tot = t2[t2["joint"] == "total"]
+    for model in ("kinect2", "azure_kinect"):
+        m = tot[tot["sensor_model"] == model]
+        side = m[(m["source"] == "raw") & (m["placement_deg"].abs() == 80)]["mean_mm"]
+        best_fused = m[m["source"] == "fusion"]["mean_mm"].min()
+        assert best_fused < side.min(), (model, best_fused, side.tolist())
+
+
+def test_jobs_2_gives_the_same_tables(session, run1, tmp_path):
+    out = tmp_path / "run2"
+    assert main(["run", str(session), "--out", str(out), "--jobs", "2", "--quiet"]) == 0
+    for name in ("table2_joint_errors.csv", "table3_segment_lengths.csv", "improvements.csv"):
+        assert (out / name).read_bytes() == (run1 / name).read_bytes(), name
+
+
+def test_report_pdf_has_its_pages(run1):
+    pypdf = pytest.importorskip("pypdf")
+    reader = pypdf.PdfReader(str(run1 / "report.pdf"))
+    assert len(reader.pages) >= 6
+    text = "".join(p.extract_text() for p in reader.pages)
+    assert "±" in text and "Elbow L" in text
+
+
+def test_run_json_is_enough_to_rerun(run1, session):
+    run = json.loads((run1 / "run.json").read_text())
+    assert {"parameters", "inputs", "versions", "timings_s"} <= set(run)
+    assert str((session / "session.toml").resolve()) in {str(Path(p).resolve())
+                                                         for p in run["inputs"]}
+    assert all(len(h) == 64 for h in run["inputs"].values())
+
+
+def test_broken_file_fails_early_and_writes_nothing(session, tmp_path, capsys):
+    broken = tmp_path / "broken"
+    shutil.copytree(session, broken)
+    victim = sorted((broken / "kinect2").glob("*.csv"))[0]
+    victim.write_text("time_s,body_id\nnot,a number\n")
+    before = {p: p.stat().st_mtime_ns for p in broken.rglob("*") if p.is_file()}
+    out = tmp_path / "out"
+    assert main(["run", str(broken), "--out", str(out), "--quiet"]) != 0
+    err = capsys.readouterr().err
+    assert victim.name in err and "Traceback" not in err
+    assert not out.exists()
+    assert {p: p.stat().st_mtime_ns for p in broken.rglob("*") if p.is_file()} == before
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".out")]
+
+
+def test_refuses_a_non_empty_out_dir(session, tmp_path, capsys):
+    out = tmp_path / "full"
+    out.mkdir()
+    (out / "keep.txt").write_text("mine")
+    assert main(["run", str(session), "--out", str(out), "--quiet"]) != 0
+    assert "not empty" in capsys.readouterr().err
+    assert (out / "keep.txt").read_text() == "mine"
