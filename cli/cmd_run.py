@@ -96,3 +96,10 @@ def command(session_dir: Path, out_dir: Path | None, frame: str, jobs: int,
                 else f"fusion {r['variant']}")
         click.echo(f"  {r['sensor_model']:13s} {what:22s} {r['mean_mm']:6.1f} ± "
                    f"{r['sd_mm']:5.1f} mm")
+    for trial in result.trials:
+        for cam in trial.cameras:
+            if cam.offset_source == "estimated" and not cam.offset_trusted:
+                click.echo(f"warning: trial {trial.trial_id}, sensor {cam.sensor_id}: the "
+                           f"estimated clock offset {cam.offset_s * 1000:+.1f} ms is not "
+                           f"trustworthy (correlation {cam.offset_quality:.2f}); give it in "
+                           "the manifest (time_offsets_s) if you know it", err=True)

@@ -155,3 +155,19 @@ def test_refuses_a_non_empty_out_dir(session, tmp_path, capsys):
     assert main(["run", str(session), "--out", str(out), "--quiet"]) != 0
     assert "not empty" in capsys.readouterr().err
     assert (out / "keep.txt").read_text() == "mine"
+
+
+def test_world_frame_option(session, tmp_path):
+    """--frame world: cameras registered to the mocap frame; errors include the registration,
+    so they are no smaller than in the body frame for the side cameras."""
+    from kinect_eval.pipeline import RunOptions, run_session
+
+    res = run_session(session, None, RunOptions(frame="world", variants=("noH",)))
+    body = run_session(session, None, RunOptions(frame="body", variants=("noH",)))
+    t_w = res.table2.set_index(["sensor_model", "source", "placement_deg", "variant", "joint"])
+    t_b = body.table2.set_index(["sensor_model", "source", "placement_deg", "variant", "joint"])
+    assert t_w.index.equals(t_b.index)
+    hips = [i for i in t_w.index if i[1] == "raw" and i[4] in ("hip_l", "hip_r")]
+    assert all(np.isfinite(t_w.loc[hips, "mean_mm"]))
+    # the body frame removes the rigid registration error that world keeps
+    assert (t_w.loc[hips, "mean_mm"] > t_b.loc[hips, "mean_mm"]).mean() > 0.5
