@@ -446,11 +446,20 @@ def build_tables(trials: Sequence[TrialResult]) -> dict[str, pd.DataFrame]:
     table2 = pd.DataFrame(t2)
     table3 = pd.DataFrame(t3)
 
+    # the paper's improvements: each fusion variant against each raw camera it fused
+    fused_placements: dict[str, set[float]] = {}
+    for t in trials:
+        placement_of = {c.sensor_id: c.placement_deg for c in t.cameras}
+        for f in t.fused:
+            fused_placements.setdefault(f.sensor_model, set()).update(
+                placement_of[s] for s in f.sensors)
     imp: list[dict[str, Any]] = []
     totals = table2[table2["joint"] == "total"]
     for _, frow in totals[totals["source"] == "fusion"].iterrows():
+        sides = fused_placements.get(frow["sensor_model"], set())
         raws = totals[(totals["source"] == "raw")
-                      & (totals["sensor_model"] == frow["sensor_model"])]
+                      & (totals["sensor_model"] == frow["sensor_model"])
+                      & totals["placement_deg"].isin(sides)]
         for _, r in raws.iterrows():
             imp.append({
                 "sensor_model": frow["sensor_model"], "variant": frow["variant"],

@@ -171,3 +171,16 @@ def test_world_frame_option(session, tmp_path):
     assert all(np.isfinite(t_w.loc[hips, "mean_mm"]))
     # the body frame removes the rigid registration error that world keeps
     assert (t_w.loc[hips, "mean_mm"] > t_b.loc[hips, "mean_mm"]).mean() > 0.5
+
+
+def test_improvements_are_against_the_fused_side_cameras(run1):
+    imp = pd.read_csv(run1 / "improvements.csv")
+    t2 = pd.read_csv(run1 / "table2_joint_errors.csv")
+    assert set(imp["placement_deg"]) == {-80.0, 80.0}
+    tot = t2[t2["joint"] == "total"]
+    for _, r in imp.iterrows():
+        same = tot["sensor_model"] == r["sensor_model"]
+        raw = tot[same & (tot["source"] == "raw")
+                  & (tot["placement_deg"] == r["placement_deg"])]["mean_mm"].item()
+        fused = tot[same & (tot["variant"] == r["variant"])]["mean_mm"].item()
+        assert r["improvement_pct"] == pytest.approx((raw - fused) / raw * 100, abs=1e-2)
