@@ -171,9 +171,8 @@ def check_session(session_dir: str | Path) -> Any:
 
     session = _load_session(session_dir)
     report = validate_session(session)
-    problems = list(getattr(report, "problems", []))
-    if problems:
-        raise ValidationFailed(problems)
+    if report.problems:
+        raise ValidationFailed(list(report.problems))
     return session
 
 
@@ -216,10 +215,6 @@ def _variants(ctx: _Context) -> tuple[str, ...]:
 
 
 # --------------------------------------------------------------------------- one trial
-
-
-def _camera_positions(rec: SkeletonRecording, names: Sequence[str]) -> np.ndarray:
-    return rec.canonical(list(names))
 
 
 def _apply(rotation: np.ndarray, translation_m: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -288,7 +283,7 @@ def evaluate_trial(ctx: _Context, trial_index: int) -> TrialResult:
         off = offsets[sid]
         ref_at = resample(ref, rec.time_s - off[0])
         names = list(ref.names)
-        est = _camera_positions(rec, names)
+        est = rec.canonical(names)
         if opts.frame == "world":
             rot, tr = to_mocap[sid]
             est = _apply(rot, tr, est)
@@ -650,7 +645,6 @@ def run_session(
         t2 = time.perf_counter()
         if progress:
             progress("report", 0, 1)
-        timings["evaluate_and_fuse_wall"] = timings["trials"]
         _write_outputs(result, session, Path(out_dir), timings, force=force)
         timings["report"] = time.perf_counter() - t2
         if progress:
