@@ -37,6 +37,7 @@ from kinect_eval.joints import CANONICAL_JOINTS
 from kinect_eval.kinematics import HumanModel, Kinematics, inverse_kinematics, load_model
 from kinect_eval.recordings import JointCentres, SkeletonRecording
 from kinect_eval.segments import segment_lengths
+from kinect_eval.timealign import match_frames
 
 __all__ = [
     "DEFAULT_VARIANTS", "FUSED_JOINTS", "FusionConfig", "FusionResult", "SensorStream",
@@ -453,17 +454,6 @@ def _quiet() -> Iterator[None]:
 # fusion
 
 
-def _match(stream_t: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Nearest stream frame of every output time: index ``(N,)`` and signed dT ``(N,)``."""
-    i = np.searchsorted(stream_t, t)
-    i1 = np.clip(i, 0, stream_t.size - 1)
-    i0 = np.clip(i - 1, 0, stream_t.size - 1)
-    d1 = np.abs(stream_t[i1] - t)
-    d0 = np.abs(stream_t[i0] - t)
-    idx = np.where(d0 <= d1, i0, i1)
-    return idx, stream_t[idx] - t
-
-
 def _sensor_information(
     streams: Sequence[SensorStream], names: Sequence[str], t: np.ndarray,
     variant: Variant, cfg: FusionConfig,
@@ -476,7 +466,9 @@ def _sensor_information(
     weights = np.zeros((S, N))
     var = {TRACKED: cfg.sigma_tracked_m ** 2, INFERRED: cfg.sigma_inferred_m ** 2}
     for s, st in enumerate(streams):
-        idx, dt = _match(st.time_s, t)
+        # nearest frame of the stream at every output time; delta_max is applied by the
+        # weights (sensor_weights), so no tolerance here
+        idx, dt = match_frames(t, st.time_s, math.inf)
         cols = [st.names.index(n) if n in st.names else -1 for n in names]
         pos = np.full((N, J, 3), np.nan)
         lev = np.zeros((N, J), dtype=np.int8)

@@ -217,13 +217,13 @@ def _variants(ctx: _Context) -> tuple[str, ...]:
 # --------------------------------------------------------------------------- one trial
 
 
-def _apply(rotation: np.ndarray, translation_m: np.ndarray, p: np.ndarray) -> np.ndarray:
-    return np.einsum("ij,nkj->nki", rotation, p) + translation_m
-
-
 def evaluate_trial(ctx: _Context, trial_index: int) -> TrialResult:
     """Evaluate one trial of the session: raw cameras, then each fusion variant."""
-    from kinect_eval.calibration import calibrate_skeletons, register_to_reference
+    from kinect_eval.calibration import (
+        apply_transform,
+        calibrate_skeletons,
+        register_to_reference,
+    )
     from kinect_eval.fusion import fuse, load_model, make_stream
     from kinect_eval.io.c3d import load_c3d
     from kinect_eval.io.detect import load_skeleton
@@ -286,7 +286,7 @@ def evaluate_trial(ctx: _Context, trial_index: int) -> TrialResult:
         est = rec.canonical(names)
         if opts.frame == "world":
             rot, tr = to_mocap[sid]
-            est = _apply(rot, tr, est)
+            est = apply_transform(est, rot, tr)
         err = joint_errors_m(est, names, ref_at.positions_m, ref_at.names, frame=opts.frame)
         lengths, seg_err = segment_errors_m(est, names, ref_at.positions_m, ref_at.names)
         cams.append(CameraEval(
@@ -340,7 +340,7 @@ def evaluate_trial(ctx: _Context, trial_index: int) -> TrialResult:
             names = list(res.names)
             ref_at = resample(ref, res.time_s)
             pos = np.asarray(res.positions_m)
-            pos_mocap = _apply(rot_a, tr_a, pos)
+            pos_mocap = apply_transform(pos, rot_a, tr_a)
             est = pos_mocap if opts.frame == "world" else pos
             err = joint_errors_m(est, names, ref_at.positions_m, ref_at.names, frame=opts.frame)
             lengths, seg_err = segment_errors_m(pos, names, ref_at.positions_m, ref_at.names)
