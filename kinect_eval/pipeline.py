@@ -411,6 +411,17 @@ def _order_key(sensor_model: str) -> int:
     return 0 if sensor_model == "kinect2" else 1
 
 
+def _cells(base: dict[str, Any], evals: Sequence[CameraEval | FusedEval],
+           t2: list[dict[str, Any]] | None, t3: list[dict[str, Any]]) -> None:
+    """Append the Table 2 (when ``t2`` is given) and Table 3 rows of ``evals`` pooled."""
+    if t2 is not None:
+        err = np.concatenate([e.joint_err_m for e in evals])
+        t2 += _rows(base, err, RETAINED_JOINTS, "joint")
+    seg = np.concatenate([e.seg_err_m for e in evals])
+    lengths = np.concatenate([e.seg_len_m for e in evals])
+    t3 += _rows(base, seg, SEGMENT_NAMES, "segment", _length_sd(lengths))
+
+
 def build_tables(trials: Sequence[TrialResult]) -> dict[str, pd.DataFrame]:
     """Tables 2 and 3, improvements and the per-trial breakdowns from trial results."""
     raw, fus = _groups(trials)
@@ -418,26 +429,13 @@ def build_tables(trials: Sequence[TrialResult]) -> dict[str, pd.DataFrame]:
     t3: list[dict[str, Any]] = []
     for (model, placement), cams in sorted(raw.items(), key=lambda kv: (_order_key(kv[0][0]),
                                                                         kv[0][1])):
-        err = np.concatenate([c.joint_err_m for c in cams])
-        t2 += _rows(_raw_base(model, placement), err, RETAINED_JOINTS, "joint")
-        seg = np.concatenate([c.seg_err_m for c in cams])
-        lengths = np.concatenate([c.seg_len_m for c in cams])
-        t3 += _rows(_raw_base(model, placement), seg, SEGMENT_NAMES, "segment",
-                    _length_sd(lengths))
+        _cells(_raw_base(model, placement), cams, t2, t3)
     # Paper Table 3 pools raw data "independently of the placement".
     for model in sorted({m for m, _ in raw}, key=_order_key):
         cams = [c for (m, _), cs in raw.items() if m == model for c in cs]
-        seg = np.concatenate([c.seg_err_m for c in cams])
-        lengths = np.concatenate([c.seg_len_m for c in cams])
-        base = {**_raw_base(model, np.nan), "variant": "all"}
-        t3 += _rows(base, seg, SEGMENT_NAMES, "segment", _length_sd(lengths))
+        _cells({**_raw_base(model, np.nan), "variant": "all"}, cams, None, t3)
     for (model, variant), fs in sorted(fus.items(), key=lambda kv: _order_key(kv[0][0])):
-        err = np.concatenate([f.joint_err_m for f in fs])
-        t2 += _rows(_fused_base(model, variant), err, RETAINED_JOINTS, "joint")
-        seg = np.concatenate([f.seg_err_m for f in fs])
-        lengths = np.concatenate([f.seg_len_m for f in fs])
-        t3 += _rows(_fused_base(model, variant), seg, SEGMENT_NAMES, "segment",
-                    _length_sd(lengths))
+        _cells(_fused_base(model, variant), fs, t2, t3)
     table2 = pd.DataFrame(t2)
     table3 = pd.DataFrame(t3)
 
@@ -471,23 +469,14 @@ def build_tables(trials: Sequence[TrialResult]) -> dict[str, pd.DataFrame]:
     for t in trials:
         tb = {"trial": t.trial_id, "task": t.task}
         for c in t.cameras:
-            by2 += _rows({**tb, **_raw_base(c.sensor_model, c.placement_deg)}, c.joint_err_m,
-                         RETAINED_JOINTS, "joint")
-            by3 += _rows({**tb, **_raw_base(c.sensor_model, c.placement_deg)}, c.seg_err_m,
-                         SEGMENT_NAMES, "segment", _length_sd(c.seg_len_m))
+            _cells({**tb, **_raw_base(c.sensor_model, c.placement_deg)}, [c], by2, by3)
         for f in t.fused:
-            by2 += _rows({**tb, **_fused_base(f.sensor_model, f.variant)}, f.joint_err_m,
-                         RETAINED_JOINTS, "joint")
-            by3 += _rows({**tb, **_fused_base(f.sensor_model, f.variant)}, f.seg_err_m,
-                         SEGMENT_NAMES, "segment", _length_sd(f.seg_len_m))
+            _cells({**tb, **_fused_base(f.sensor_model, f.variant)}, [f], by2, by3)
 
-    lengths_rows: list[pd.DataFrame] = []
-    for (model, _), cams in raw.items():
-        for c in cams:
-            lengths_rows.append(_long_lengths(model, "raw", c.seg_len_m))
-    for (model, variant), fs in fus.items():
-        for f in fs:
-            lengths_rows.append(_long_lengths(model, variant, f.seg_len_m))
+    lengths_rows = [_long_lengths(model, "raw", c.seg_len_m)
+                    for (model, _), cams in raw.items() for c in cams]
+    lengths_rows += [_long_lengths(model, variant, f.seg_len_m)
+                     for (model, variant), fs in fus.items() for f in fs]
     lengths_long = (pd.concat(lengths_rows, ignore_index=True) if lengths_rows else
                     pd.DataFrame(columns=["sensor_model", "series", "segment", "length_m"]))
     return {"table2": table2, "table3": table3, "improvements": improvements,
