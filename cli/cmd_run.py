@@ -10,6 +10,7 @@ from typing import Any
 import click
 
 from kinect_eval.pipeline import RunOptions, default_jobs, run_session
+from kinect_eval.results import CALIBRATIONS
 
 __all__ = ["Progress", "command", "parse_placements", "parse_variants"]
 
@@ -123,10 +124,11 @@ def parse_placements(text: str | None) -> tuple[float, ...] | None:
 @click.option("--placements", default=None,
               help="Comma-separated placements (deg) of the cameras to fuse (default from the "
                    "protocol: -80,80).")
-@click.option("--calibration", type=click.Choice(["cameras", "mocap"]), default="cameras",
+@click.option("--calibration", type=click.Choice(list(CALIBRATIONS)), default="cameras",
               show_default=True,
-              help="Fused cameras into one frame: Procrustes between their skeletons (the "
-                   "paper's) or through each camera's registration to the mocap frame.")
+              help="Fused cameras into one frame: Procrustes between their skeletons pooled "
+                   "over the session's trials (cameras), the same per trial as the paper "
+                   "(cameras-per-trial), or through each camera's registration to the mocap.")
 @click.option("--max-offset-s", type=click.FloatRange(min=0.0, min_open=True), default=None,
               help="Search window of the clock-offset estimate (default from the protocol).")
 @click.option("--force", is_flag=True, help="Replace the contents of a non-empty --out folder.")

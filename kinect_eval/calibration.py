@@ -38,7 +38,9 @@ from kinect_eval.timealign import match_frames, resample
 
 __all__ = ["CalibrationResult", "MATCHES", "WEIGHTINGS", "apply_transform", "calibrate_points",
     "calibrate_skeletons", "interpolate_frames", "invert_transform", "median_rule_weights",
-    "register_to_reference", "rotation_angle", "weighted_procrustes"]
+    "SkeletonPairs", "calibrate_pooled", "register_centres", "register_to_reference",
+    "rotation_angle",
+    "skeleton_pairs", "weighted_procrustes"]
 
 #: Weighting rules accepted by :func:`calibrate_skeletons` (``"auto"`` picks one).
 WEIGHTINGS = ("auto", "state", "median", "all")
@@ -556,6 +558,58 @@ def calibrate_skeletons(
     frames, or a geometry (e.g. a static pose with collinear joints) that leaves the rotation
     undetermined.
     """
+    pairs = skeleton_pairs(rec_a, rec_b, time_offset_b_s=time_offset_b_s, max_dt_s=max_dt_s,
+                           joints=joints, min_frames=min_frames, weighting=weighting,
+                           match=match, max_gap_periods=max_gap_periods)
+    return calibrate_points(
+        pairs.pos_a_m, pairs.pos_b_m, pairs.weights, tol=tol, window=window,
+        min_frames=min_frames, min_sv_ratio=min_sv_ratio,
+        stop_when_converged=stop_when_converged, reject_k=reject_k, weighting=pairs.weighting,
+        joints=pairs.joints, frames_matched=pairs.n_frames,
+    )
+
+
+@dataclass(frozen=True)
+class SkeletonPairs:
+    """The matched joint pairs of two skeleton recordings, ready for Procrustes.
+
+    ``pos_a_m``, ``pos_b_m``: ``(M, K, 3)`` metres, each in its camera's frame (A's
+    matched frames, B interpolated or nearest); ``weights`` ``(M, K)``; ``joints`` the K
+    canonical joints; ``weighting`` the rule that gave the weights.
+    """
+
+    pos_a_m: np.ndarray
+    pos_b_m: np.ndarray
+    weights: np.ndarray
+    joints: tuple[str, ...]
+    weighting: str
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.pos_a_m.shape[0])
+
+    def compact(self) -> SkeletonPairs:
+        """The same pairs in float32 (half the memory, ~1e-7 m rounding): what a session's
+        first pass keeps of every trial for :func:`calibrate_pooled`."""
+        return SkeletonPairs(pos_a_m=self.pos_a_m.astype(np.float32),
+                             pos_b_m=self.pos_b_m.astype(np.float32),
+                             weights=self.weights.astype(np.float32), joints=self.joints,
+                             weighting=self.weighting)
+
+
+def skeleton_pairs(
+    rec_a: SkeletonRecording,
+    rec_b: SkeletonRecording,
+    *,
+    time_offset_b_s: float = 0.0,
+    max_dt_s: float = 0.02,
+    joints: Sequence[str] | None = None,
+    min_frames: int = 10,
+    weighting: str = "auto",
+    match: str = "interpolate",
+    max_gap_periods: float = 2.5,
+) -> SkeletonPairs:
+    """The frames and joint pairs :func:`calibrate_skeletons` solves on (same arguments)."""
     names = _common_joints(rec_a, rec_b, None, joints)
     if len(names) < 3:
         raise CalibrationError(
@@ -590,11 +644,26 @@ def calibrate_skeletons(
     state_ok = _is_kinect2_with_state(rec_a) and _is_kinect2_with_state(rec_b)
     rule = _choose_weighting(weighting, state_ok)
     w = _weights(rule, pa, pb, names, rec_a.canonical_tracked(names)[ia], tracked_b)
-    return calibrate_points(
-        pa, pb, w, tol=tol, window=window, min_frames=min_frames, min_sv_ratio=min_sv_ratio,
-        stop_when_converged=stop_when_converged, reject_k=reject_k, weighting=rule,
-        joints=names, frames_matched=int(ia.size),
-    )
+    return SkeletonPairs(pos_a_m=pa, pos_b_m=pb, weights=w, joints=tuple(names),
+                         weighting=rule)
+
+
+def calibrate_pooled(pairs: Sequence[SkeletonPairs], *, tol: float = 1e-3, window: int = 30,
+                     min_frames: int = 10, reject_k: float | None = 3.0) -> CalibrationResult:
+    """One camera-to-camera calibration from the matched pairs of several recordings of the
+    same two static cameras (e.g. every trial of a session): their frames are pooled, in
+    order, into one accumulating weighted Procrustes (:func:`calibrate_points`)."""
+    if not pairs:
+        raise CalibrationError("no recordings to calibrate from")
+    joints = pairs[0].joints
+    if any(p.joints != joints for p in pairs):
+        raise CalibrationError("the recordings to pool pair different joints")
+    pa = np.concatenate([p.pos_a_m for p in pairs]).astype(float)
+    pb = np.concatenate([p.pos_b_m for p in pairs]).astype(float)
+    w = np.concatenate([p.weights for p in pairs]).astype(float)
+    return calibrate_points(pa, pb, w, tol=tol, window=window, min_frames=min_frames,
+                            reject_k=reject_k, weighting=pairs[0].weighting, joints=joints,
+                            frames_matched=int(pa.shape[0]))
 
 
 def register_to_reference(
@@ -645,6 +714,45 @@ def register_to_reference(
         min_sv_ratio=min_sv_ratio, stop_when_converged=stop_when_converged, reject_k=reject_k,
         weighting=rule, joints=names, frames_matched=int(covered.sum()),
     )
+
+
+def register_centres(
+    positions_m: np.ndarray,
+    names: Sequence[str],
+    reference_m: np.ndarray,
+    reference_names: Sequence[str],
+    *,
+    tol: float = 1e-3,
+    window: int = 30,
+    min_frames: int = 10,
+    reject_k: float | None = 3.0,
+) -> CalibrationResult:
+    """Register joint centres that carry no tracking state (a fused skeleton) to the mocap
+    frame: ``p_mocap = R p + t``.
+
+    ``positions_m`` ``(N, J, 3)`` (``names``) and ``reference_m`` ``(N, K, 3)``
+    (``reference_names``) are already matched frame by frame (the reference resampled onto
+    the skeleton's instants). Every canonical joint both have counts with weight 1 where both
+    are finite (weighting ``"all"``); the same accumulating Procrustes with outlier rejection
+    as :func:`register_to_reference`.
+    """
+    names = list(names)
+    ref_names = list(reference_names)
+    common = [j for j in CANONICAL_JOINTS if j in names and j in ref_names]
+    if len(common) < 3:
+        raise CalibrationError(
+            f"the skeleton and the reference share {len(common)} joint(s); need at least 3")
+    pb = np.asarray(positions_m, dtype=float)[:, [names.index(j) for j in common]]
+    pa = np.asarray(reference_m, dtype=float)[:, [ref_names.index(j) for j in common]]
+    w = _weights("all", pa, pb, common, None, None)
+    covered = w.any(axis=1)
+    if covered.sum() < max(1, min_frames):
+        raise CalibrationError(
+            f"too few frames with the skeleton and the reference both present: "
+            f"{int(covered.sum())}, need {max(1, min_frames)}")
+    return calibrate_points(
+        pa[covered], pb[covered], w[covered], tol=tol, window=window, min_frames=min_frames,
+        reject_k=reject_k, weighting="all", joints=common, frames_matched=int(covered.sum()))
 
 
 def _span(t: np.ndarray) -> str:

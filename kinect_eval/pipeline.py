@@ -68,8 +68,17 @@ from kinect_eval.provenance import (
     jsonable,
     run_summary,
 )
-from kinect_eval.results import CameraEval, FusedEval, Progress, RunOptions, RunResult, TrialResult
+from kinect_eval.results import (
+    CALIBRATIONS,
+    CameraEval,
+    FusedEval,
+    Progress,
+    RunOptions,
+    RunResult,
+    TrialResult,
+)
 from kinect_eval.trial import (
+    FirstPass,
     RunContext,
     TrialPrep,
     assemble_trial,
@@ -78,10 +87,12 @@ from kinect_eval.trial import (
     fused_placements,
     fusion_jobs,
     out_of_sample_registrations,
+    pooled_calibrations,
     prepare_trial,
     register_trial,
     run_offset_estimates,
     run_variants,
+    score_fused_world,
 )
 from kinect_eval.validate import ValidationReport, validate_session
 
@@ -200,6 +211,14 @@ class _Tracker:
                           f"{t.trial_id} {sum(t.timings_s.values()):.1f} s")
 
 
+def _after_first_pass(ctx: RunContext, first: list[FirstPass]) -> RunContext:
+    """The context of the second pass: out-of-sample world registrations and the cameras'
+    calibrations pooled over the trials."""
+    own = {fp.trial_id: fp.own_registration for fp in first}
+    return dataclasses.replace(ctx, world_registration=out_of_sample_registrations(own),
+                               camera_calibration=pooled_calibrations(first))
+
+
 def _evaluate_all(ctx: RunContext, n: int, jobs: int, tracker: _Tracker
                   ) -> tuple[list[TrialResult], RunContext]:
     """Every trial: in this process with ``jobs == 1``, else spread over ``jobs`` worker
@@ -217,9 +236,7 @@ def _evaluate_all(ctx: RunContext, n: int, jobs: int, tracker: _Tracker
         out = []
         with threadpool_limits(limits=1):
             if n > 1:
-                own = dict(register_trial(ctx, i) for i in range(n))
-                ctx = dataclasses.replace(
-                    ctx, world_registration=out_of_sample_registrations(own))
+                ctx = _after_first_pass(ctx, [register_trial(ctx, i) for i in range(n)])
             for i in range(n):
                 prep = prepare_trial(ctx, i)
                 fused = []
@@ -230,6 +247,8 @@ def _evaluate_all(ctx: RunContext, n: int, jobs: int, tracker: _Tracker
                 tr = assemble_trial(prep, fused)
                 out.append(tr)
                 tracker.trial(tr)
+        if ctx.world_registration is not None:
+            score_fused_world(ctx, out)
         return out, ctx
 
     preps: dict[int, TrialPrep] = {}
@@ -238,8 +257,7 @@ def _evaluate_all(ctx: RunContext, n: int, jobs: int, tracker: _Tracker
     with _one_blas_thread_env(), ProcessPoolExecutor(max_workers=jobs,
                                                      initializer=worker_init) as pool:
         if n > 1:
-            own = dict(pool.map(register_trial, [ctx] * n, range(n)))
-            ctx = dataclasses.replace(ctx, world_registration=out_of_sample_registrations(own))
+            ctx = _after_first_pass(ctx, list(pool.map(register_trial, [ctx] * n, range(n))))
         pending: dict[Future[Any], tuple[str, int, int]] = {
             pool.submit(prepare_trial, ctx, i): ("prep", i, -1) for i in range(n)}
         while pending:
@@ -267,7 +285,10 @@ def _evaluate_all(ctx: RunContext, n: int, jobs: int, tracker: _Tracker
                     tr = assemble_trial(prep, [x for x in fused_of.pop(i) if x is not None])
                     results[i] = tr
                     tracker.trial(tr)
-    return [results[i] for i in range(n)], ctx
+    out = [results[i] for i in range(n)]
+    if ctx.world_registration is not None:
+        score_fused_world(ctx, out)
+    return out, ctx
 
 
 # --------------------------------------------------------------------------- tables
@@ -324,8 +345,8 @@ def run_session(
         check_output_location(out_dir)  # writable, before the long work
     timings: dict[str, Any] = {}
     t_start = t0 = time.perf_counter()
-    if opts.calibration not in ("cameras", "mocap"):
-        raise KinectEvalError(f"calibration must be 'cameras' or 'mocap', not "
+    if opts.calibration not in CALIBRATIONS:
+        raise KinectEvalError(f"calibration must be one of {', '.join(CALIBRATIONS)}, not "
                               f"{opts.calibration!r}")
     # the protocol is read and checked once, by validation (bad [fusion] keys fail here)
     session, report = check_session(session_dir, with_report=True)

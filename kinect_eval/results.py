@@ -16,12 +16,16 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-__all__ = ["CameraEval", "FusedEval", "Progress", "RunOptions", "RunResult", "TrialResult"]
+__all__ = ["CALIBRATIONS", "CameraEval", "FusedEval", "Progress", "RunOptions", "RunResult",
+           "TrialResult"]
 
 #: progress callback ``(stage, done, total, note)``: stage ``"fusion"`` counts fused frames
 #: (over all trials, sensor models and variants), ``"trial"`` finished trials (note: the
 #: trial id and its compute time), ``"report"`` the output files written (note: which).
 Progress = Callable[[str, int, int, str], None]
+
+#: ``RunOptions.calibration`` values: how the fused cameras are brought into one frame.
+CALIBRATIONS = ("cameras", "cameras-per-trial", "mocap")
 
 
 @dataclass(frozen=True)
@@ -37,9 +41,12 @@ class RunOptions:
     hip_method : ``"bell"`` (the paper's) or ``"harrington"``.
     max_offset_s : search window of the clock-offset estimate; None = the protocol's
         ``[alignment].max_offset_s`` (default 1 s).
-    calibration : how the fused cameras are brought into one frame: ``"cameras"`` (the
-        paper's: each camera onto the first by weighted Procrustes on their skeletons) or
-        ``"mocap"`` (each camera registered to the mocap reference, the transforms composed).
+    calibration : how the fused cameras are brought into one frame (:data:`CALIBRATIONS`):
+        ``"cameras"`` (each camera onto the first by weighted Procrustes on their skeletons,
+        the paper's eq. 14-17, on the frames of every trial of the session pooled: the
+        cameras are static), ``"cameras-per-trial"`` (the same on each trial alone, as the
+        paper) or ``"mocap"`` (each camera registered to the mocap reference, the
+        transforms composed).
     on_untrusted : what to do with an untrustworthy estimated clock offset, ``"use"`` or
         ``"stop"`` (:mod:`kinect_eval.clocks`); None = the protocol's
         ``[alignment].on_untrusted`` (default ``"use"``).
@@ -94,6 +101,16 @@ class FusedEval:
     nis: dict[str, Any] = field(default_factory=dict)  # FusionResult.nis_summary()
     #: ``_swap`` variants: per sensor id, left/right swap episodes and frames corrected
     swaps: dict[str, dict[str, int]] = field(default_factory=dict)
+    #: the fused skeleton's own registration to the mocap on this trial (in sample):
+    #: ``(R, t, points_used)``, ``p_mocap = R p_common + t``; the world frame scores it with
+    #: the other trials' (:func:`kinect_eval.trial.score_fused_world`)
+    own_registration: tuple[np.ndarray, np.ndarray, float] | None = None
+    #: until scored in the world frame: ``(N, J, 3)`` fused joint centres in the common
+    #: frame and ``(N, K, 3)`` the reference at the same instants (``reference_names``),
+    #: float32; None afterwards
+    positions_m: np.ndarray | None = None
+    reference_m: np.ndarray | None = None
+    reference_names: tuple[str, ...] = ()
 
 
 @dataclass

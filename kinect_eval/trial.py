@@ -20,7 +20,15 @@ from typing import Any
 
 import numpy as np
 
-from kinect_eval.calibration import apply_transform, calibrate_skeletons, register_to_reference
+from kinect_eval.calibration import (
+    SkeletonPairs,
+    apply_transform,
+    calibrate_pooled,
+    calibrate_skeletons,
+    register_centres,
+    register_to_reference,
+    skeleton_pairs,
+)
 from kinect_eval.clocks import (
     clocks_to_estimate,
     estimate_clock,
@@ -52,10 +60,10 @@ from kinect_eval.results import CameraEval, FusedEval, RunOptions, TrialResult
 from kinect_eval.segments import segment_lengths
 from kinect_eval.timealign import alignment_pair, resample
 
-__all__ = ["FusionInput", "RunContext", "TrialPrep", "assemble_trial", "chosen_sensors",
-    "evaluate_trial", "fuse_variant", "fused_placements", "fusion_jobs", "mean_transform",
-    "out_of_sample_registrations", "prepare_trial", "register_trial", "run_offset_estimates",
-    "run_variants"]
+__all__ = ["FirstPass", "FusionInput", "RunContext", "TrialPrep", "assemble_trial",
+    "chosen_sensors", "evaluate_trial", "fuse_variant", "fused_placements", "fusion_jobs",
+    "mean_transform", "out_of_sample_registrations", "pooled_calibrations", "prepare_trial",
+    "register_trial", "run_offset_estimates", "run_variants", "score_fused_world"]
 
 
 @dataclass(frozen=True)
@@ -75,6 +83,11 @@ class RunContext:
     #: registrations (out of sample; see :func:`out_of_sample_registrations`). None: each
     #: trial's own registration (a session of one trial).
     world_registration: dict[str, dict[str, tuple[np.ndarray, np.ndarray]]] | None = None
+    #: ``calibration="cameras"`` with two trials or more: per fused camera id, its transform
+    #: onto its anchor camera ``(R, t, info)`` from the skeletons of every trial of the
+    #: session pooled (:func:`pooled_calibrations`; the cameras are static). None: each
+    #: trial calibrated on itself.
+    camera_calibration: dict[str, tuple[np.ndarray, np.ndarray, dict[str, Any]]] | None = None
 
 
 def fused_placements(ctx: RunContext) -> tuple[float, ...]:
@@ -95,8 +108,6 @@ class FusionInput:
     sensor_model: str
     sensors: tuple[str, ...]
     streams: list[Any]
-    rotation_to_mocap: np.ndarray
-    translation_to_mocap_m: np.ndarray
 
     @property
     def n_frames(self) -> int:
@@ -281,11 +292,74 @@ def _load_trial(ctx: RunContext, trial_index: int, at: _Where,
                    clock_offsets=clock_offsets)
 
 
-def register_trial(ctx: RunContext, trial_index: int
-                   ) -> tuple[str, dict[str, tuple[np.ndarray, np.ndarray, float]]]:
-    """The first pass of a run: one trial's own camera-to-mocap registrations."""
-    loaded: _Loaded = _named(_load_trial, ctx, trial_index)
-    return loaded.trial.id, loaded.own_registration
+@dataclass(frozen=True)
+class FirstPass:
+    """What the first pass of a run keeps of one trial: each camera's own registration to
+    the mocap ``(R, t, points_used)`` and, with ``calibration="cameras"``, the matched
+    skeleton pairs of each fused camera with its anchor (float32), keyed by the fused
+    camera's id."""
+
+    trial_id: str
+    own_registration: dict[str, tuple[np.ndarray, np.ndarray, float]]
+    pairs: dict[str, tuple[str, SkeletonPairs]] = field(default_factory=dict)
+
+
+def register_trial(ctx: RunContext, trial_index: int) -> FirstPass:
+    """The first pass of a run: one trial's own camera-to-mocap registrations and the
+    skeleton pairs its cameras' calibration will pool."""
+    first: FirstPass = _named(_first_pass, ctx, trial_index)
+    return first
+
+
+def _first_pass(ctx: RunContext, trial_index: int, at: _Where) -> FirstPass:
+
+    loaded = _load_trial(ctx, trial_index, at)
+    pairs: dict[str, tuple[str, SkeletonPairs]] = {}
+    if ctx.options.calibration == "cameras":
+        for anchor, other in _fused_pairs(ctx, loaded.session):
+            at.text = (f"trial {loaded.trial.id}, calibration of sensor {other.id} onto "
+                       f"{anchor.id}")
+            pairs[other.id] = (anchor.id, skeleton_pairs(
+                loaded.recs[anchor.id], loaded.recs[other.id],
+                time_offset_b_s=loaded.offsets[other.id][0] - loaded.offsets[anchor.id][0],
+            ).compact())
+    return FirstPass(loaded.trial.id, loaded.own_registration, pairs)
+
+
+def _fused_pairs(ctx: RunContext, session: Session) -> list[tuple[Any, Any]]:
+    """(anchor, other) sensor specs of every fused camera pair, per sensor model."""
+    out = []
+    for sensor_model in SENSOR_MODELS:
+        chosen = chosen_sensors(session.sensors, sensor_model, fused_placements(ctx))
+        out += [(chosen[0], other) for other in chosen[1:]]
+    return out
+
+
+def pooled_calibrations(first: Sequence[FirstPass]
+                        ) -> dict[str, tuple[np.ndarray, np.ndarray, dict[str, Any]]] | None:
+    """Each fused camera's calibration onto its anchor from the skeleton pairs of every trial
+    pooled (:func:`kinect_eval.calibration.calibrate_pooled`). The cameras of a session do
+    not move, so one calibration from all its recordings is better conditioned than one per
+    trial (a trial of little motion, or one whose poses bias the skeletons, calibrates
+    poorly on its own); no mocap enters. None with fewer than two trials."""
+    if len(first) < 2:
+        return None
+    by_camera: dict[str, list[tuple[str, SkeletonPairs]]] = {}
+    for fp in first:
+        for other, (anchor, pairs) in fp.pairs.items():
+            by_camera.setdefault(other, []).append((anchor, pairs))
+    out: dict[str, tuple[np.ndarray, np.ndarray, dict[str, Any]]] = {}
+    for other, items in by_camera.items():
+        try:
+            cal = calibrate_pooled([p for _, p in items])
+        except KinectEvalError as exc:
+            raise RunStageError(f"calibration of sensor {other} onto {items[0][0]} pooled "
+                                f"over the session's trials: {exc}") from exc
+        out[other] = (np.asarray(cal.rotation), np.asarray(cal.translation_m), {
+            "to_anchor": items[0][0], "via": "skeletons", "pooled_trials": len(items),
+            "residual_mm": float(cal.residual_mm), "frames_used": int(cal.frames_used),
+            "converged": bool(cal.converged)})
+    return out
 
 
 def prepare_trial(ctx: RunContext, trial_index: int) -> TrialPrep:
@@ -359,6 +433,9 @@ def _prepare_trial(ctx: RunContext, trial_index: int, at: _Where) -> TrialPrep:
                 rot = rot_a.T @ rot_b
                 trans = rot_a.T @ (tr_b - tr_a)
                 calibration[other.id].update({"to_anchor": anchor.id, "via": "mocap"})
+            elif ctx.camera_calibration is not None and other.id in ctx.camera_calibration:
+                rot, trans, info = ctx.camera_calibration[other.id]
+                calibration[other.id].update(info)
             else:
                 cal = calibrate_skeletons(
                     recs[anchor.id], recs[other.id],
@@ -376,7 +453,6 @@ def _prepare_trial(ctx: RunContext, trial_index: int, at: _Where) -> TrialPrep:
             ))
         fusion_inputs.append(FusionInput(
             sensor_model=sensor_model, sensors=tuple(s.id for s in chosen), streams=streams,
-            rotation_to_mocap=rot_a, translation_to_mocap_m=tr_a,
         ))
     timed(timings, "calibration", t)
     ref_len = segment_lengths(ref.positions_m, list(ref.names))
@@ -408,8 +484,12 @@ def fuse_variant(ctx: RunContext, trial_id: str, reference: JointCentres, fi: Fu
                  variant: str) -> tuple[FusedEval, dict[str, float]]:
     """One fusion variant over one sensor model's cameras of one trial, evaluated.
 
-    With ``ctx.fused_dir`` the fused joint centres are written there (CSV and C3D) and not
-    kept in memory (``positions_mocap_m`` is None). Returns the evaluation and its timings.
+    The body frame is scored here. The world frame needs the fused skeleton's registration
+    to the mocap from the *other* trials (out of sample, as for the cameras), so in a
+    session of several trials the fused joint centres and the reference at their instants
+    are kept (float32) until :func:`score_fused_world` has every trial's own registration;
+    a session of one trial is registered on itself at once. Returns the evaluation and its
+    timings.
     """
 
     timings: dict[str, float] = {}
@@ -428,26 +508,77 @@ def fuse_variant(ctx: RunContext, trial_id: str, reference: JointCentres, fi: Fu
     nis = res.nis_summary()
     swaps = dict(res.swaps)
     del res
-    pos_mocap = apply_transform(pos, fi.rotation_to_mocap, fi.translation_to_mocap_m)
-    by_frame = {
-        "body": joint_errors_m(pos, names, ref_at.positions_m, ref_at.names, frame="body"),
-        "world": joint_errors_m(pos_mocap, names, ref_at.positions_m, ref_at.names,
-                                frame="world")}
-    err = by_frame[ctx.options.frame]
+    try:
+        reg = register_centres(pos, names, ref_at.positions_m, ref_at.names)
+    except KinectEvalError as exc:
+        raise RunStageError(f"trial {trial_id}, {fi.sensor_model} fusion {variant}: "
+                            f"registration of the fused skeleton to the mocap: {exc}") from exc
+    body = joint_errors_m(pos, names, ref_at.positions_m, ref_at.names, frame="body")
     lengths, seg_err = segment_errors_m(pos, names, ref_at.positions_m, ref_at.names)
-    del pos, ref_at
     t = timed(timings, f"fusion_{variant}", t)
     fe = FusedEval(
         sensor_model=fi.sensor_model, variant=str(variant), sensors=fi.sensors,
-        joint_err_m=err, seg_len_m=lengths, seg_err_m=seg_err, time_s=time_s,
-        names=tuple(names), positions_mocap_m=pos_mocap, n_gated=n_gated,
-        joint_err_by_frame=by_frame, nis=nis, swaps=swaps,
+        joint_err_m=body, seg_len_m=lengths, seg_err_m=seg_err, time_s=time_s,
+        names=tuple(names), positions_mocap_m=None, n_gated=n_gated,
+        joint_err_by_frame={"body": body}, nis=nis, swaps=swaps,
+        own_registration=(np.asarray(reg.rotation), np.asarray(reg.translation_m),
+                          float(reg.points_used)),
+        positions_m=pos.astype(np.float32),
+        reference_m=np.asarray(ref_at.positions_m, dtype=np.float32),
+        reference_names=tuple(ref_at.names),
     )
+    del pos, ref_at
+    if ctx.world_registration is None:  # one trial: nothing out of sample
+        _score_world(ctx, trial_id, fe, np.asarray(reg.rotation),
+                     np.asarray(reg.translation_m))
+        timed(timings, "fused_files", t)
+    return fe, timings
+
+
+def _score_world(ctx: RunContext, trial_id: str, fe: FusedEval, rotation: np.ndarray,
+                 translation_m: np.ndarray) -> None:
+    """Score ``fe`` in the world frame with ``p_mocap = R p + t``, write its joint centres
+    (``ctx.fused_dir``) or keep them (``positions_mocap_m``), drop the kept arrays."""
+    assert fe.positions_m is not None and fe.reference_m is not None
+    pos_mocap = apply_transform(fe.positions_m, rotation, translation_m)
+    world = joint_errors_m(pos_mocap, list(fe.names), fe.reference_m.astype(float),
+                           list(fe.reference_names), frame="world")
+    fe.joint_err_by_frame["world"] = world
+    fe.joint_err_m = fe.joint_err_by_frame[ctx.options.frame]
+    fe.positions_m = fe.reference_m = None
+    fe.positions_mocap_m = pos_mocap
     if ctx.fused_dir is not None:
         write_fused(Path(ctx.fused_dir), trial_id, fe)
         fe.positions_mocap_m = None
-        timed(timings, "fused_files", t)
-    return fe, timings
+
+
+def score_fused_world(ctx: RunContext, trials: Sequence[TrialResult]) -> None:
+    """Score every fused skeleton of a session of several trials in the world frame with the
+    mean (:func:`mean_transform`) of the *other* trials' registrations of the same sensor
+    model and variant (out of sample), in place; writes the fused joint centres.
+
+    The fused skeleton has its own bias, a blend of its cameras': registering it with its
+    anchor camera's registration would carry that camera's bias correction onto a skeleton
+    that does not have it. Each fused variant is registered as a camera is.
+    """
+    own: dict[str, dict[str, tuple[np.ndarray, np.ndarray, float]]] = {}
+    for tr in trials:
+        own[tr.trial_id] = {}
+        for fe in tr.fused:
+            if fe.positions_m is not None and fe.own_registration is not None:
+                own[tr.trial_id][f"{fe.sensor_model}/{fe.variant}"] = fe.own_registration
+    regs = out_of_sample_registrations(own)
+    for tr in trials:
+        t = time.perf_counter()
+        for fe in tr.fused:
+            if fe.positions_m is None:
+                continue
+            key = f"{fe.sensor_model}/{fe.variant}"
+            rot, trans = (regs[tr.trial_id][key] if regs is not None
+                          else own[tr.trial_id][key][:2])
+            _score_world(ctx, tr.trial_id, fe, rot, trans)
+        tr.timings_s["fused_files"] = (tr.timings_s.get("fused_files", 0.0)
+                                       + time.perf_counter() - t)
 
 
 def fusion_jobs(ctx: RunContext, prep: TrialPrep) -> list[tuple[FusionInput, str]]:

@@ -6,11 +6,13 @@ from scipy.spatial.transform import Rotation
 
 from kinect_eval.calibration import (
     apply_transform,
+    calibrate_pooled,
     calibrate_skeletons,
     invert_transform,
     median_rule_weights,
     register_to_reference,
     rotation_angle,
+    skeleton_pairs,
     weighted_procrustes,
 )
 from kinect_eval.errors import CalibrationError
@@ -311,3 +313,52 @@ def test_calibrate_skeletons_interpolates_a_sub_frame_offset(rng):
     assert interp.residual_mm < 0.25 * nearest.residual_mm
     assert np.degrees(rotation_angle(interp.rotation.T @ r)) < 0.5 * np.degrees(
         rotation_angle(nearest.rotation.T @ r)) + 1e-6
+
+
+# ------------------------------------------------------------------ pooled over trials
+def test_pooled_calibration_is_exact_on_noise_free_trials(rng):
+    pairs = []
+    for n in (60, 90):
+        a, b = _pair(rng, n=n, offset=0.2)
+        pairs.append(skeleton_pairs(a, b, time_offset_b_s=0.2).compact())
+    assert pairs[0].pos_a_m.dtype == np.float32 and pairs[0].n_frames == 60
+    res = calibrate_pooled(pairs)
+    assert res.frames_used == 150
+    # float32 storage: exact to its rounding (~1e-7 of 2.5 m)
+    np.testing.assert_allclose(res.rotation, R_TRUE, atol=1e-6)
+    np.testing.assert_allclose(res.translation_m, T_TRUE, atol=2e-6)
+
+
+def test_pooling_rescues_a_trial_that_calibrates_poorly_on_its_own(rng):
+    """Trial 2 barely moves and is short: on its own its rotation is poorly determined;
+    pooled with a long trial of the same static cameras, it is as good as the long one."""
+    lay = load_layout("kinect2_25")
+
+    def trial(n, motion_m, noise_m):
+        t, pa = _moving_body(rng, lay, n)
+        mean = pa.mean(axis=0, keepdims=True)
+        pa = mean + motion_m / 0.12 * (pa - mean)
+        pb = apply_transform(pa, *invert_transform(R_TRUE, T_TRUE))
+        pb = pb + noise_m * rng.standard_normal(pb.shape)
+        return skeleton_pairs(_rec(lay, t, pa), _rec(lay, t, pb))
+
+    def err_deg(res):
+        return np.degrees(rotation_angle(res.rotation.T @ R_TRUE))
+
+    long_, short = trial(300, 0.12, 0.01), trial(12, 0.01, 0.04)
+    alone_long = calibrate_pooled([long_])
+    alone_short = calibrate_pooled([short])
+    pooled = calibrate_pooled([long_, short])
+    assert err_deg(alone_short) > 3 * err_deg(alone_long)
+    assert err_deg(pooled) < 0.5 * err_deg(alone_short)
+    assert err_deg(pooled) < 1.5 * err_deg(alone_long)
+
+
+def test_pooling_refuses_nothing_and_different_joints(rng):
+    with pytest.raises(CalibrationError, match="no recordings"):
+        calibrate_pooled([])
+    a, b = _pair(rng, n=40)
+    p = skeleton_pairs(a, b)
+    q = skeleton_pairs(a, b, joints=list(p.joints[:5]))
+    with pytest.raises(CalibrationError, match="different joints"):
+        calibrate_pooled([p, q])

@@ -11,12 +11,16 @@ import pandas as pd
 import pytest
 from click.testing import CliRunner
 
+from kinect_eval.calibration import calibrate_skeletons, rotation_angle
 from kinect_eval.cli.main import cli, main
 from kinect_eval.io.detect import load_skeleton
 from kinect_eval.io.manifest import load_session
+from kinect_eval.io.protocol import load_protocol
 from kinect_eval.io.tables import read_joint_centres_csv
 from kinect_eval.joints import RETAINED_JOINTS
+from kinect_eval.results import RunOptions
 from kinect_eval.simulate import simulate_session
+from kinect_eval.trial import RunContext, pooled_calibrations, register_trial
 
 TASKS = ["squat", "waving"]
 
@@ -297,3 +301,40 @@ def test_improvements_are_against_the_fused_side_cameras(run1):
                   & (tot["placement_deg"] == r["placement_deg"])]["mean_mm"].item()
         fused = tot[same & (tot["variant"] == r["variant"])]["mean_mm"].item()
         assert r["improvement_pct"] == pytest.approx((raw - fused) / raw * 100, abs=1e-2)
+
+
+def test_fused_cameras_are_calibrated_once_from_every_trial(run1, session):
+    """--calibration cameras (default): each fused camera's transform onto its anchor comes
+    from the skeletons of all the session's trials pooled (the cameras are static), so it is
+    the same in every trial, and it is closer to the simulator's true camera poses than the
+    worst trial calibrated alone (``--calibration cameras-per-trial``)."""
+    run = json.loads((run1 / "run.json").read_text())
+    per_trial = run["summary"]["per_trial"]
+    cal = [t["calibration"] for t in per_trial]
+    for sid in ("k2_p80", "az_p80"):
+        infos = [c[sid] for c in cal]
+        assert all(i["via"] == "skeletons" and i["pooled_trials"] == len(TASKS) for i in infos)
+        assert len({i["residual_mm"] for i in infos}) == 1
+    truth = json.loads((session / "truth" / "cameras.json").read_text())["sensors"]
+
+    def true_rel(a, b):
+        ra, rb = (np.array(truth[s]["rotation_cam_to_lab"]) for s in (a, b))
+        return ra.T @ rb
+
+    ctx = RunContext(session_dir=str(session), options=RunOptions(),
+                     protocol=load_protocol("colombel2020"), max_offset_s=1.0)
+    first = [register_trial(ctx, i) for i in range(len(TASKS))]
+    pooled = pooled_calibrations(first)
+    s = load_session(session)
+    for a, b in (("k2_m80", "k2_p80"), ("az_m80", "az_p80")):
+        r_true = true_rel(a, b)
+        alone = []
+        for tr, pt in zip(s.trials, per_trial, strict=True):
+            ra = load_skeleton(tr.recordings[a], sensor_model=s.sensor(a).model)
+            rb = load_skeleton(tr.recordings[b], sensor_model=s.sensor(b).model)
+            toff = pt["time_offsets_s"]
+            off = toff[b]["offset_s"] - toff[a]["offset_s"]
+            alone.append(rotation_angle(
+                calibrate_skeletons(ra, rb, time_offset_b_s=off).rotation.T @ r_true))
+        assert pooled is not None
+        assert rotation_angle(pooled[b][0].T @ r_true) <= max(alone)
