@@ -100,7 +100,7 @@ class FusionConfig:
     w_theta_min: float = 0.1
     gate_probability: float = 0.999
     sigma_tracked_m: float = 0.03
-    sigma_inferred_m: float = 0.10
+    sigma_inferred_m: float = 0.06
     q_angle_rad_per_sqrt_s: float = 1.0
     q_length_m_per_sqrt_s: float = 0.002
     q_root_m_per_sqrt_s: float = 0.3
