@@ -42,6 +42,7 @@ def command(out_dir: Path, work_dir: Path, seed: int | None, n_seeds: int, jobs:
             quiet: bool) -> None:
     """Rebuild the paper's Tables 2-3 and Fig. 4 from a simulated session of its protocol."""
     from kinect_eval.comparison import Provenance, comparison_markdown, multiseed_markdown
+    from kinect_eval.fusion import DEFAULT_VARIANTS
     from kinect_eval.io.atomic import write_text
     from kinect_eval.io.published import load_published
     from kinect_eval.robustness import (
@@ -68,10 +69,13 @@ def command(out_dir: Path, work_dir: Path, seed: int | None, n_seeds: int, jobs:
     simulate_session(work_dir, protocol=PROTOCOL, seed=report_seed, force=True)
     t1 = time.perf_counter()
     click.echo(f"  {t1 - t0:.1f} s; running the evaluation into {out_dir}")
+    # the run's default variants, plus "the best of ours" when it is not one of them, so
+    # that the reported seed has every column of the multi-seed summary
+    run_variants = tuple(dict.fromkeys((*DEFAULT_VARIANTS, *default_variants(PROTOCOL))))
     bars = Progress(not quiet)
     try:
-        result = run_session(work_dir, out_dir, RunOptions(jobs=jobs), force=True,
-                             progress=bars)
+        result = run_session(work_dir, out_dir, RunOptions(jobs=jobs, variants=run_variants),
+                             force=True, progress=bars)
     finally:
         bars.close()
     published = load_published(PROTOCOL)
