@@ -130,7 +130,8 @@ def _rows(
     base: dict[str, Any], values_m: np.ndarray, labels: Sequence[str], key: str,
     extra_sd_m: np.ndarray | None = None,
 ) -> list[dict[str, Any]]:
-    mean, sd, n = summarise_columns(values_m * 1000.0)
+    # per-frame errors may be stored as float32; the statistics are accumulated in float64
+    mean, sd, n = summarise_columns(np.asarray(values_m, dtype=float) * 1000.0)
     rows = []
     for k, lab in enumerate(labels):
         row = {**base, key: lab, "mean_mm": mean[k], "sd_mm": sd[k], "n_frames": int(n[k])}
@@ -147,7 +148,7 @@ def _rows(
 
 
 def _length_sd(lengths_m: np.ndarray) -> np.ndarray:
-    return summarise_columns(lengths_m)[1]
+    return summarise_columns(np.asarray(lengths_m, dtype=float))[1]
 
 
 def _raw_base(sensor_model: str, placement: float) -> dict[str, Any]:
@@ -253,13 +254,15 @@ def build_tables(trials: Sequence[TrialResult]) -> dict[str, pd.DataFrame]:
 def long_lengths(parts: Sequence[tuple[str, str, np.ndarray]]) -> pd.DataFrame:
     """The long table of segment lengths behind Fig. 4: one row per finite sample of each
     ``(sensor_model, series, (N, 14) lengths in SEGMENTS order)``, columns ``sensor_model,
-    series, segment`` (categorical: a long recording has millions of rows) and ``length_m``."""
+    series, segment`` (categorical: a long recording has millions of rows) and ``length_m``
+    (metres, float32: its samples are only drawn, as Fig. 4's boxes, and float32 holds a
+    length to 0.1 µm)."""
     models = list(dict.fromkeys(m for m, _, _ in parts))
     series = list(dict.fromkeys(s for _, s, _ in parts))
     codes: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
     for m, s, lengths_m in parts:
         n = lengths_m.shape[0]
-        flat = np.asarray(lengths_m, dtype=float).reshape(-1)
+        flat = np.asarray(lengths_m, dtype=np.float32).reshape(-1)
         keep = np.isfinite(flat)
         seg = np.tile(np.arange(len(SEGMENT_NAMES), dtype=np.int16), n)[keep]
         codes.append((np.full(seg.size, models.index(m), np.int16),

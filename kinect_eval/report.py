@@ -137,20 +137,40 @@ def figure4(lengths_df: pd.DataFrame) -> Figure:
     missing = [c for c in need if c not in lengths_df.columns]
     if missing:
         raise KinectEvalError(f"segment-length samples lack column(s) {', '.join(missing)}")
-    df_all = lengths_df[np.isfinite(lengths_df["length_m"].astype(float))]
-    is_ref = df_all["sensor_model"].astype(str) == "mocap"
-    ref_median = {str(k): float(np.median(g["length_m"].to_numpy(float)))
-                  for k, g in df_all[is_ref].groupby("segment", observed=True)}
-    df = df_all[~is_ref]
-    models = model_order(df["sensor_model"].astype(str).unique())
+    # Codes and views, no copy of the table: a long recording has millions of samples.
+    model_code, model_names = _codes(lengths_df["sensor_model"])
+    series_code, series_names = _codes(lengths_df["series"])
+    seg_code, seg_names = _codes(lengths_df["segment"])
+    values = lengths_df["length_m"].to_numpy()
+    if values.dtype.kind != "f":
+        values = values.astype(float)
+    finite = np.isfinite(values)
+    ref_m = model_names.index("mocap") if "mocap" in model_names else -2
+    is_ref = model_code == ref_m
+    ref_median: dict[str, float] = {}
+    for g, name in enumerate(seg_names):
+        v = values[is_ref & finite & (seg_code == g)]
+        if v.size:
+            ref_median[name] = float(np.median(v.astype(float)))
+    keep = finite & ~is_ref & (model_code >= 0) & (series_code >= 0) & (seg_code >= 0)
+    present_models = np.unique(model_code[keep])
+    models = model_order([model_names[k] for k in present_models])
     boxes: list[tuple[str, str]] = []
     for m in models:
-        ser = df.loc[df["sensor_model"] == m, "series"].astype(str).unique()
-        boxes += [(m, s) for s in _series_order(list(ser))]
+        in_m = keep & (model_code == model_names.index(m))
+        ser = [series_names[k] for k in np.unique(series_code[in_m])]
+        boxes += [(m, s) for s in _series_order(ser)]
     others = sorted({s for _, s in boxes if s not in ("raw", "H", "noH")})
-    present = {str(s) for s in df["segment"].unique()}
+    present = {seg_names[k] for k in np.unique(seg_code[keep])}
     segs = [s for s in SEGMENTS if s in present]
     segs += sorted(present - set(segs))
+
+    def panel(seg: str) -> list[np.ndarray]:
+        """The samples of each box of one segment's panel, in ``boxes`` order."""
+        rows = np.flatnonzero(keep & (seg_code == seg_names.index(seg)))
+        mc, sc, v = model_code[rows], series_code[rows], values[rows].astype(float)
+        return [v[(mc == model_names.index(m)) & (sc == series_names.index(s))]
+                for m, s in boxes]
 
     fig = _new_figure((16.0, 8.0))
     if not segs or not boxes:
@@ -158,12 +178,9 @@ def figure4(lengths_df: pd.DataFrame) -> Figure:
     else:
         ncol = 7
         nrow = max(1, math.ceil(len(segs) / ncol))
-        grouped = {k: g["length_m"].to_numpy(float)
-                   for k, g in df.groupby(["sensor_model", "series", "segment"], sort=False,
-                                          observed=True)}
         for i, seg in enumerate(segs):
             ax = fig.add_subplot(nrow, ncol, i + 1)
-            data = [grouped.get((m, s, seg), np.empty(0)) for m, s in boxes]
+            data = panel(seg)
             pos = [j for j, d in enumerate(data) if d.size]
             if pos:
                 bp = ax.boxplot([data[j] for j in pos], positions=pos, widths=0.7,
@@ -207,6 +224,16 @@ def figure4(lengths_df: pd.DataFrame) -> Figure:
         fig.subplots_adjust(left=0.05, right=0.99, top=0.87, bottom=0.14, wspace=0.45,
                             hspace=0.3)
     return fig
+
+
+def _codes(column: pd.Series) -> tuple[np.ndarray, list[str]]:
+    """``(N,)`` integer codes of a column and the labels they index (-1: missing). A
+    categorical column gives its own codes (no copy); any other is factorised."""
+    if isinstance(column.dtype, pd.CategoricalDtype):
+        return (np.asarray(column.cat.codes.to_numpy()),
+                [str(c) for c in column.cat.categories])
+    codes, uniques = pd.factorize(column.astype(str))
+    return np.asarray(codes), [str(u) for u in uniques]
 
 
 def _column_colour(model: str, col: str, cols: Sequence[str]) -> str:

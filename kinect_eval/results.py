@@ -16,7 +16,13 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-__all__ = ["CameraEval", "FusedEval", "Progress", "RunOptions", "RunResult", "TrialResult"]
+__all__ = ["ERROR_DTYPE", "CameraEval", "FusedEval", "Progress", "RunOptions", "RunResult",
+           "TrialResult"]
+
+#: dtype of the per-frame errors and lengths a run keeps for its raw cameras and reference
+#: (metres): float32 halves what a long recording holds (its rounding, < 0.1 µm on a 1 m
+#: value, is far below the tables' 0.001 mm); every statistic is accumulated in float64.
+ERROR_DTYPE = np.float32
 
 #: progress callback ``(stage, done, total, note)``: stage ``"fusion"`` counts fused frames
 #: (over all trials, sensor models and variants), ``"trial"`` finished trials (note: the
@@ -57,12 +63,12 @@ class RunOptions:
 
 @dataclass
 class CameraEval:
-    """One raw camera in one trial: per-frame errors (metres)."""
+    """One raw camera in one trial: per-frame errors (metres, :data:`ERROR_DTYPE`)."""
 
     sensor_id: str
     sensor_model: str
     placement_deg: float
-    joint_err_m: np.ndarray  # (N, 15)
+    joint_err_m: np.ndarray  # (N, 15), the run's frame (one of joint_err_by_frame)
     seg_len_m: np.ndarray  # (N, 14)
     seg_err_m: np.ndarray  # (N, 14)
     offset_s: float
@@ -106,7 +112,8 @@ class TrialResult:
     fused: list[FusedEval]
     calibration: dict[str, dict[str, Any]]
     timings_s: dict[str, float] = field(default_factory=dict)
-    #: ``(N_mocap, 14)`` reference segment lengths (metres, SEGMENTS order), for Fig. 4.
+    #: ``(N_mocap, 14)`` reference segment lengths (metres, SEGMENTS order, ERROR_DTYPE), for
+    #: Fig. 4.
     reference_seg_len_m: np.ndarray | None = None
 
 

@@ -105,7 +105,7 @@ def all_profiles() -> tuple[str, ...]:
 
 def _totals(err_chunks: Sequence[np.ndarray]) -> float:
     """The paper's total (mean over the joints of the per-joint means), mm."""
-    mean, sd, _ = summarise_columns(np.concatenate(err_chunks) * 1000.0)
+    mean, sd, _ = summarise_columns(np.concatenate(err_chunks).astype(float) * 1000.0)
     return float(total_row(mean, sd)[0])
 
 

@@ -48,7 +48,7 @@ from kinect_eval.provenance import (
 )
 from kinect_eval.recordings import JointCentres, SkeletonRecording
 from kinect_eval.reference import reference_joint_centres
-from kinect_eval.results import CameraEval, FusedEval, RunOptions, TrialResult
+from kinect_eval.results import ERROR_DTYPE, CameraEval, FusedEval, RunOptions, TrialResult
 from kinect_eval.segments import segment_lengths
 from kinect_eval.timealign import alignment_pair, resample
 
@@ -324,12 +324,16 @@ def _prepare_trial(ctx: RunContext, trial_index: int, at: _Where) -> TrialPrep:
         names = list(ref.names)
         est = rec.canonical(names)
         rot, tr = to_mocap[sid]
+        # stored as float32 (ERROR_DTYPE): the statistics are accumulated in float64
         by_frame = {
-            "body": joint_errors_m(est, names, ref_at.positions_m, ref_at.names, frame="body"),
+            "body": joint_errors_m(est, names, ref_at.positions_m, ref_at.names,
+                                   frame="body").astype(ERROR_DTYPE),
             "world": joint_errors_m(apply_transform(est, rot, tr), names, ref_at.positions_m,
-                                    ref_at.names, frame="world")}
+                                    ref_at.names, frame="world").astype(ERROR_DTYPE)}
         err = by_frame[opts.frame]
-        lengths, seg_err = segment_errors_m(est, names, ref_at.positions_m, ref_at.names)
+        lengths, seg_err = (a.astype(ERROR_DTYPE) for a in
+                            segment_errors_m(est, names, ref_at.positions_m, ref_at.names))
+        del est, ref_at
         cams.append(CameraEval(
             sensor_id=sid, sensor_model=spec.model, placement_deg=float(spec.placement_deg),
             joint_err_m=err, seg_len_m=lengths, seg_err_m=seg_err, offset_s=off[0],
@@ -384,7 +388,8 @@ def _prepare_trial(ctx: RunContext, trial_index: int, at: _Where) -> TrialPrep:
         trial_id=trial.id, task=trial.task, n_mocap_frames=loaded.n_mocap_frames,
         reference=ref, cameras=cams, calibration=calibration, fusion=fusion_inputs,
         timings_s=timings,
-        reference_seg_len_m=np.stack([ref_len[sg] for sg in SEGMENTS], axis=1),
+        reference_seg_len_m=np.stack([ref_len[sg] for sg in SEGMENTS],
+                                     axis=1).astype(ERROR_DTYPE),
     )
 
 

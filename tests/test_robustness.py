@@ -91,7 +91,8 @@ def test_world_frame_scoring_uses_the_other_trial_s_registration(world_run) -> N
 
     cam = next(c for t in res.trials if t.trial_id == "squat" for c in t.cameras
                if c.sensor_id == "k2_m80")
-    np.testing.assert_allclose(cam.joint_err_by_frame["world"], err(other), atol=1e-9,
+    # kept as float32 (results.ERROR_DTYPE): equal to its rounding
+    np.testing.assert_allclose(cam.joint_err_by_frame["world"], err(other), atol=1e-7,
                                equal_nan=True)
     assert np.nanmean(np.abs(err(own) - err(other))) > 1e-4   # in sample would differ
 
