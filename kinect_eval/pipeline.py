@@ -57,7 +57,7 @@ from kinect_eval.evaluate import (
 )
 from kinect_eval.fusion import FusionConfig, parse_variant
 from kinect_eval.io.atomic import check_output_location, resolve_output_dir, staged_folder
-from kinect_eval.io.machine import available_memory_mb, return_freed_memory
+from kinect_eval.io.machine import available_memory_mb, return_freed_memory, trim_freed_memory
 from kinect_eval.io.manifest import load_session
 from kinect_eval.io.run_outputs import write_run_outputs
 from kinect_eval.joints import SENSOR_MODELS
@@ -225,6 +225,7 @@ def _evaluate_all(ctx: RunContext, n: int, jobs: int, tracker: _Tracker
                 fused = []
                 for fi, v in fusion_jobs(ctx, prep):
                     fused.append(fuse_variant(ctx, prep.trial_id, prep.reference, fi, v))
+                    trim_freed_memory()
                     tracker.fused(fi.n_frames)
                 del prep.fusion[:]
                 tr = assemble_trial(prep, fused)
@@ -329,6 +330,7 @@ def run_session(
                               f"{opts.calibration!r}")
     # the protocol is read and checked once, by validation (bad [fusion] keys fail here)
     session, report = check_session(session_dir, with_report=True)
+    trim_freed_memory()  # validation parsed every file: its garbage leaves the resident memory
     protocol = report.protocol
     assert protocol is not None  # validation reports an unreadable protocol as a problem
     max_off = protocol.max_offset_s if opts.max_offset_s is None else float(opts.max_offset_s)

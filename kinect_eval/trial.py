@@ -36,6 +36,7 @@ from kinect_eval.evaluate import (
 )
 from kinect_eval.fusion import DEFAULT_VARIANTS, fuse, load_model, make_stream
 from kinect_eval.io.detect import load_markers, load_skeleton
+from kinect_eval.io.machine import trim_freed_memory
 from kinect_eval.io.manifest import load_session
 from kinect_eval.io.markersets import load_marker_set
 from kinect_eval.io.run_outputs import write_fused
@@ -296,6 +297,7 @@ def prepare_trial(ctx: RunContext, trial_index: int) -> TrialPrep:
     sensor and the file it concerns.
     """
     prep: TrialPrep = _named(_prepare_trial, ctx, trial_index)
+    trim_freed_memory()  # the loaders' parsed text and the cameras' intermediates
     return prep
 
 

@@ -27,9 +27,10 @@ or ``m``, NaN samples written as ``(0, 0, 0)`` with residual -1 (invalid), writt
 from __future__ import annotations
 
 import os
+import pickle
 import re
 import struct
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -43,7 +44,7 @@ from kinect_eval.recordings import MarkerRecording
 
 __all__ = ["C3DRaw", "MOCAP_RATE_HZ", "MODEL_OUTPUT_GROUPS", "PROCESSORS", "UNIT_SCALE_TO_M",
     "c3d_subjects", "check_header_against_parameters", "dec_float", "is_model_output_name",
-    "load_c3d", "read_c3d_raw", "write_c3d"]
+    "in_child_process", "load_c3d", "read_c3d_raw", "write_c3d"]
 
 UNIT_SCALE_TO_M: dict[str, float] = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}
 
@@ -554,9 +555,9 @@ def write_c3d(
     with residual -1), ``rate_hz`` frames per second, ``first_frame`` the 1-based header first
     frame (so :func:`load_c3d` gives ``time_s[0] = (first_frame - 1) / rate_hz``), ``units``
     ``"mm"`` or ``"m"`` (``POINT:UNITS``). More than 255 labels go to ``LABELS2`` ...
+    Written by ezc3d in a child process (:func:`in_child_process`: ezc3d leaks the data it
+    writes).
     """
-    import ezc3d
-
     pos = np.asarray(positions_m, dtype=float)
     labels = [str(x) for x in labels]
     if pos.ndim != 3 or pos.shape[2] != 3 or pos.shape[1] != len(labels):
@@ -567,6 +568,22 @@ def write_c3d(
         raise ValueError("first_frame is 1-based (>= 1)")
     if not rate_hz > 0:
         raise ValueError("rate_hz must be > 0")
+    with atomic_path(path) as tmp:
+        out = tmp.with_name(tmp.name + ".c3d")
+        try:
+            in_child_process(_ezc3d_write, str(out), labels, pos, float(rate_hz),
+                             int(first_frame), units)
+            os.replace(out, tmp)
+        finally:
+            if out.exists():
+                out.unlink()
+
+
+def _ezc3d_write(out: str, labels: list[str], pos: np.ndarray, rate_hz: float,
+                 first_frame: int, units: str) -> None:
+    """ezc3d's writer proper: ``pos`` ``(N, M, 3)`` metres (NaN: invalid) into ``out``."""
+    import ezc3d
+
     n, m, _ = pos.shape
     invalid = ~np.isfinite(pos).all(axis=2)  # (N, M)
     data = np.ones((4, m, n))
@@ -575,7 +592,7 @@ def write_c3d(
     resid = np.where(invalid.T, -1.0, 0.0)[None, :, :]
 
     c = ezc3d.c3d()
-    c["parameters"]["POINT"]["RATE"]["value"] = [float(rate_hz)]
+    c["parameters"]["POINT"]["RATE"]["value"] = [rate_hz]
     c["parameters"]["POINT"]["LABELS"]["value"] = labels
     c["parameters"]["POINT"]["UNITS"]["value"] = [units]
     c["data"]["points"] = data
@@ -583,12 +600,45 @@ def write_c3d(
         "residuals": resid,
         "camera_masks": np.zeros((7, m, n), dtype=bool),
     }
-    c["header"]["points"]["first_frame"] = int(first_frame) - 1  # ezc3d counts from 0
-    with atomic_path(path) as tmp:
-        out = tmp.with_name(tmp.name + ".c3d")
+    c["header"]["points"]["first_frame"] = first_frame - 1  # ezc3d counts from 0
+    c.write(out)
+
+
+def in_child_process(fn: Callable[..., None], *args: Any) -> None:
+    """``fn(*args)`` in a forked child process, its exception re-raised here.
+
+    ezc3d 1.7.2's ``import_numpy_data`` (behind ``c3d.write``) never frees a copy of the
+    data it writes: 3.4 MB per 18 points x 3,600 frames, measured, i.e. 34 MB for the ten
+    fused skeletons of a 2-minute trial, kept until the process ends. A child process takes
+    the leak with it when it exits. Where ``os.fork`` is missing, ``fn`` runs here.
+    """
+    if not hasattr(os, "fork"):  # pragma: no cover - not on POSIX
+        fn(*args)
+        return
+    read_fd, write_fd = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: never returns into the caller's code
+        code = 0
         try:
-            c.write(str(out))
-            os.replace(out, tmp)
+            os.close(read_fd)
+            try:
+                fn(*args)
+            except BaseException as exc:  # noqa: BLE001 - sent whole to the parent
+                code = 1
+                try:
+                    msg = pickle.dumps(exc)
+                except Exception:  # noqa: BLE001 - an exception that cannot be pickled
+                    msg = pickle.dumps(RuntimeError(f"{type(exc).__name__}: {exc}"))
+                with os.fdopen(write_fd, "wb") as fh:
+                    fh.write(msg)
         finally:
-            if out.exists():
-                out.unlink()
+            os._exit(code)
+    os.close(write_fd)
+    with os.fdopen(read_fd, "rb") as fh:
+        msg = fh.read()
+    _, status = os.waitpid(pid, 0)
+    if msg:
+        raise pickle.loads(msg)
+    code = os.waitstatus_to_exitcode(status)
+    if code != 0:
+        raise OSError(f"the C3D writer process failed (exit status {code})")

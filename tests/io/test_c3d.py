@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -271,3 +272,36 @@ def test_write_rejects_bad_shape(tmp_path: Path) -> None:
     with pytest.raises(ValueError):
         write_c3d(tmp_path / "x.c3d", ["A"], np.zeros((3, 2, 3)), 100.0)
     assert not (tmp_path / "x.c3d").exists()
+
+
+def _raise_value_error(msg: str) -> None:
+    raise ValueError(msg)
+
+
+def test_in_child_process_reraises_the_child_s_exception(tmp_path: Path) -> None:
+    from kinect_eval.io.c3d import in_child_process
+
+    with pytest.raises(ValueError, match="from the child"):
+        in_child_process(_raise_value_error, "from the child")
+    in_child_process(Path.write_text, tmp_path / "x.txt", "written")
+    assert (tmp_path / "x.txt").read_text() == "written"
+
+
+def test_write_c3d_does_not_keep_the_data_written(tmp_path: Path) -> None:
+    """ezc3d leaks the data it writes; written in a child process, it leaves nothing here."""
+    from kinect_eval.io.machine import trim_freed_memory
+
+    def rss_mb() -> float:
+        with open("/proc/self/statm") as fh:
+            return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+    if not Path("/proc/self/statm").is_file():
+        pytest.skip("needs /proc")
+    pos = np.random.default_rng(0).normal(0.0, 0.3, size=(3600, 18, 3)) + [0.0, 0.0, 1.0]
+    write_c3d(tmp_path / "a.c3d", [f"P{i}" for i in range(18)], pos, 30.0)
+    trim_freed_memory()
+    before = rss_mb()
+    for _ in range(5):  # in process, each write kept ~3.4 MB
+        write_c3d(tmp_path / "a.c3d", [f"P{i}" for i in range(18)], pos, 30.0)
+    trim_freed_memory()
+    assert rss_mb() - before < 5.0
