@@ -240,8 +240,10 @@ def _num(p: Path, v: Any, where: str) -> float:
     return float(v)
 
 
-def _positions(p: Path, jp: list[Any], w: str) -> np.ndarray:
+def _positions(p: Path, jp: list[Any] | np.ndarray, w: str) -> np.ndarray:
     """``joint_positions`` as a float array; ``null`` -> NaN; a non-number names its place."""
+    if isinstance(jp, np.ndarray):  # compacted while parsing (:func:`_compact_frame`)
+        return jp
     if all(type(v) in (int, float) for xyz in jp if isinstance(xyz, list) for v in xyz):
         try:
             return np.array(jp, dtype=float)
@@ -254,10 +256,100 @@ def _positions(p: Path, jp: list[Any], w: str) -> np.ndarray:
         raise InputFileError(p, f"{w}.joint_positions must be [x, y, z] lists") from None
 
 
+_WS = re.compile(r"[ \t\n\r]*")
+
+
+def _skip_ws(text: str, i: int) -> int:
+    """The index of the first non-whitespace character of ``text`` from ``i`` (JSON's)."""
+    m = _WS.match(text, i)
+    return m.end() if m else i
+
+
+def _compact_frame(fr: Any) -> Any:
+    """One parsed frame with only what :func:`_json_bodies` reads: ``timestamp_usec`` and each
+    body's ``body_id`` and ``joint_positions`` (an all-number ``(J, 3)`` list as a float
+    array). Anything else in the frame (orientations, ...) is dropped; a frame or body that
+    is not a plain one is kept as parsed, for :func:`_json_bodies` to name its problem."""
+    if not isinstance(fr, dict) or not isinstance(fr.get("bodies", []), list):
+        return fr
+    bodies = []
+    for b in fr.get("bodies", []):
+        if isinstance(b, dict) and "body_id" in b and "joint_positions" in b:
+            jp = b["joint_positions"]
+            if isinstance(jp, list) and jp and all(
+                    isinstance(xyz, list) and len(xyz) == 3
+                    and all(type(v) in (int, float) for v in xyz) for xyz in jp):
+                jp = np.array(jp, dtype=float).reshape(len(jp), 3)
+            b = {"body_id": b["body_id"], "joint_positions": jp}
+        bodies.append(b)
+    out = {"bodies": bodies}
+    if "timestamp_usec" in fr:
+        out["timestamp_usec"] = fr["timestamp_usec"]
+    return out
+
+
+def _parse_frames_one_by_one(text: str) -> dict[str, Any] | None:
+    """The top-level object of an offline_processor JSON, each element of ``frames`` parsed
+    and compacted (:func:`_compact_frame`) in turn, so that the whole file's Python objects
+    never exist at once (json.loads of a 2-minute file held ~50 MB of them). None for
+    anything but a plain ``{...}`` document whose ``frames`` is an array, or on any error:
+    the caller then parses the whole text, which names the error as before."""
+    dec = json.JSONDecoder(parse_constant=_no_constant)
+    doc: dict[str, Any] = {}
+    try:
+        i = _skip_ws(text, 0)
+        if text[i:i + 1] != "{":
+            return None
+        i = _skip_ws(text, i + 1)
+        while text[i:i + 1] != "}":
+            key, i = dec.raw_decode(text, i)
+            if not isinstance(key, str):
+                return None
+            i = _skip_ws(text, i)
+            if text[i:i + 1] != ":":
+                return None
+            i = _skip_ws(text, i + 1)
+            if key == "frames" and text[i:i + 1] == "[":
+                frames: list[Any] = []
+                i = _skip_ws(text, i + 1)
+                if text[i:i + 1] == "]":
+                    i += 1
+                else:
+                    while True:
+                        fr, i = dec.raw_decode(text, i)
+                        frames.append(_compact_frame(fr))
+                        i = _skip_ws(text, i)
+                        if text[i:i + 1] == "]":
+                            i += 1
+                            break
+                        if text[i:i + 1] != ",":
+                            return None
+                        i = _skip_ws(text, i + 1)
+                doc[key] = frames
+            else:
+                doc[key], i = dec.raw_decode(text, i)
+            i = _skip_ws(text, i)
+            if text[i:i + 1] == ",":
+                i = _skip_ws(text, i + 1)
+                if text[i:i + 1] == "}":  # a trailing comma: json.loads refuses it
+                    return None
+            elif text[i:i + 1] != "}":
+                return None
+        if _skip_ws(text, i + 1) != len(text):  # trailing data: json.loads refuses it
+            return None
+    except (json.JSONDecodeError, _ConstantFound, RecursionError, ValueError):
+        return None
+    return doc
+
+
 def _read_json(p: Path) -> Any:
     """The parsed JSON of ``p``; bad JSON, NaN-like constants and deep nesting are one-line
-    errors naming the file."""
+    errors naming the file. The frames of an offline_processor file are parsed one by one
+    and compacted (:func:`_parse_frames_one_by_one`)."""
     text = read_text(p)
+    doc = _parse_frames_one_by_one(text)
+    if doc is not None:
+        return doc
     try:
         return json.loads(text, parse_constant=_no_constant)
     except json.JSONDecodeError as exc:
@@ -293,9 +385,10 @@ def _json_bodies(p: Path, frames: list[Any], n_names: int
             if not isinstance(b, dict) or "body_id" not in b or "joint_positions" not in b:
                 raise InputFileError(p, f"missing key 'body_id' or 'joint_positions' in {w}")
             jp = b["joint_positions"]
-            if not isinstance(jp, list) or len(jp) != n_names:
+            if not isinstance(jp, (list, np.ndarray)) or len(jp) != n_names:
                 raise InputFileError(
-                    p, f"{w}.joint_positions has {len(jp) if isinstance(jp, list) else '?'} "
+                    p, f"{w}.joint_positions has "
+                       f"{len(jp) if isinstance(jp, (list, np.ndarray)) else '?'} "
                        f"entries, joint_names has {n_names}"
                 )
             arr = _positions(p, jp, w)

@@ -121,6 +121,41 @@ def test_json_round_trip_two_bodies(tmp_path: Path, rng: np.random.Generator) ->
     assert rb.n_frames == 8 and np.allclose(rb.positions_m, b.positions_m, atol=1e-8)
 
 
+def test_json_frames_parsed_one_by_one_as_json_loads_would(
+        tmp_path: Path, rng: np.random.Generator, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The frames parsed and compacted one by one (issue 15: a long file's parsed objects
+    never all exist) give the recording json.loads of the whole file gives; an odd document
+    (nulls, booleans, pretty-printed, trailing data) gives the same result or error."""
+    from kinect_eval.io import azure
+
+    a = person(rng, n=12, body_id=2, conf=False)
+    b = person(rng, n=4, body_id=5, t0=1.05, conf=False)
+    f = tmp_path / "a.json"
+    write_azure_json(f, [a, b], sdk_version="1.1.2")
+    doc = json.loads(f.read_text())
+    doc["frames"][3]["bodies"][0]["joint_positions"][4][1] = None
+    pretty = tmp_path / "pretty.json"
+    pretty.write_text(json.dumps(doc, indent=1))
+    boolean = tmp_path / "bool.json"
+    doc["frames"][5]["bodies"][0]["joint_positions"][2][0] = True
+    boolean.write_text(json.dumps(doc))
+    trailing = tmp_path / "trailing.json"
+    trailing.write_text(f.read_text() + " x")
+
+    def outcome(path: Path) -> object:
+        try:
+            r = load_azure_json(path)
+        except InputFileError as exc:
+            return str(exc)
+        return (r.time_s.tolist(), np.nan_to_num(r.positions_m, nan=-9.0).tolist(), r.notes)
+
+    streamed = {p: outcome(p) for p in (f, pretty, boolean, trailing)}
+    assert azure._parse_frames_one_by_one(f.read_text()) is not None
+    assert isinstance(streamed[boolean], str) and isinstance(streamed[trailing], str)
+    monkeypatch.setattr(azure, "_parse_frames_one_by_one", lambda text: None)
+    assert streamed == {p: outcome(p) for p in (f, pretty, boolean, trailing)}
+
+
 def test_json_frames_without_bodies(tmp_path: Path, rng: np.random.Generator) -> None:
     a = person(rng, n=5, conf=False)
     f = tmp_path / "e.json"
