@@ -40,6 +40,7 @@ import numpy as np
 from kinect_eval.errors import InputFileError
 from kinect_eval.io.atomic import atomic_path
 from kinect_eval.io.files import read_input_bytes
+from kinect_eval.io.machine import trim_freed_memory
 from kinect_eval.recordings import MarkerRecording
 
 __all__ = ["C3DRaw", "MOCAP_RATE_HZ", "MODEL_OUTPUT_GROUPS", "PROCESSORS", "UNIT_SCALE_TO_M",
@@ -282,11 +283,16 @@ def _read_ezc3d(path: Path) -> Any:
     import ezc3d
 
     try:
-        return ezc3d.c3d(str(path), extract_forceplat_data=False)
+        c = ezc3d.c3d(str(path), extract_forceplat_data=False)
     except Exception as exc:  # ezc3d raises RuntimeError/OSError/ValueError on bad files
         text = str(exc).strip()
         msg = text.splitlines()[0].split(". ")[0].rstrip(".") if text else type(exc).__name__
         raise InputFileError(path, f"corrupt or unreadable C3D ({msg})") from None
+    # The header, parameters and data are now numpy and Python objects; ezc3d's C++ copy of
+    # the file (~160 bytes per point and frame: 100 MB for 45 markers over 8 minutes) goes.
+    c.c3d_swig = None
+    trim_freed_memory()
+    return c
 
 
 def _standing_height_check(
@@ -341,6 +347,7 @@ def load_c3d(
     p = Path(path)
     raw = read_input_bytes(p)
     _precheck_header(p, raw)
+    del raw
     c = _read_ezc3d(p)
     try:
         return _from_ezc3d(p, c, subject, units)
@@ -495,13 +502,15 @@ def _from_ezc3d(p: Path, c: Any, subject: str | None, units: str | None) -> Mark
 
     keep, keep_labels = _marker_points(p, split, subjects, chosen, outputs, notes)
 
-    xyz = np.transpose(pts[:3, keep, :], (2, 1, 0)) * scale  # (N, M, 3)
+    xyz = np.transpose(pts[:3, keep, :], (2, 1, 0))  # (N, M, 3): a copy (fancy index)
+    del pts
+    xyz *= scale  # in place: a long recording's copies are tens of MB
     resid = c["data"].get("meta_points", {}).get("residuals")
     valid = np.isfinite(xyz).all(axis=2) & ~np.all(xyz == 0.0, axis=2)
     if resid is not None and np.size(resid) > 0:
         r = np.asarray(resid, dtype=float)[0][keep, :].T  # (N, M)
         valid &= r >= 0
-    xyz = np.where(valid[:, :, None], xyz, np.nan)
+    xyz[~valid] = np.nan
 
     all_nan = [keep_labels[j] for j in range(len(keep)) if not valid[:, j].any()]
     if all_nan:
