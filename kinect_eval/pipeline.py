@@ -418,7 +418,7 @@ def _fusion_frames(session: Session, report: ValidationReport, placements: Seque
 #: memory model of a run (fitted by ``make bench-scaling``, see docs/run.md): a process
 #: needs MEMORY_BASE_MB plus MEMORY_MB_PER_RECORDED_S per second of its longest trial
 MEMORY_BASE_MB = 400.0
-MEMORY_MB_PER_RECORDED_S = 1.0  # measured 0.96 (make bench-scaling, 2026-12-21)
+MEMORY_MB_PER_RECORDED_S = 0.6  # measured 0.56 (make bench-scaling, 2026-12-22)
 
 
 def estimate_memory_mb(longest_trial_s: float, jobs: int) -> float:
