@@ -100,7 +100,7 @@ class FusionConfig:
     w_theta_min: float = 0.1
     gate_probability: float = 0.999
     sigma_tracked_m: float = 0.03
-    sigma_inferred_m: float = 0.10
+    sigma_inferred_m: float = 0.06
     q_angle_rad_per_sqrt_s: float = 1.0
     q_length_m_per_sqrt_s: float = 0.002
     q_root_m_per_sqrt_s: float = 0.3
@@ -907,6 +907,7 @@ def fuse(
             schedule=setup.schedule, lower=setup.lower, upper=setup.upper,
             gate_threshold=setup.gate_threshold, keep_covariances=setup.variant.rts,
             covariance_dtype=np.float32,  # RTS only; moves it < 1e-8 m (docs/fusion.md)
+            packed_covariances=True,  # upper triangles: half of that memory again
             n_h=setup.n_active, hooks=[*own, *hooks], z_fused=setup.z_fused,
             info_fused=setup.info_fused,
         )
