@@ -31,7 +31,8 @@ from scipy.linalg import blas, lapack
 
 from kinect_eval.errors import FusionError
 
-__all__ = ["FilterHook", "FilterOutput", "Frame", "MeasurementFunction", "batch_filter",
+__all__ = ["FilterHook", "FilterOutput", "Frame", "MeasurementFunction", "PackedCovariances",
+           "batch_filter",
            "combine", "information_update", "kalman_gain", "nis_whitened",
            "ou_velocity_discretisation", "predict", "project_bounds", "rts_smooth", "solve_spd",
            "update", "whiten"]
@@ -307,9 +308,51 @@ def kalman_gain(P: np.ndarray, H: np.ndarray, r: np.ndarray) -> np.ndarray:
     return np.asarray(solve_spd(S, H @ P).T)
 
 
+class PackedCovariances:
+    """``N`` symmetric ``(n, n)`` covariances kept as their upper triangles (``n(n+1)/2``
+    values each, in ``dtype``): about half the memory of the full matrices. Indexing gives
+    the full float64 matrix (``P[k]``, negative ``k`` too); assigning ``P[k] = M`` keeps the
+    upper triangle of ``M`` (a covariance is symmetric: the lower one is its mirror).
+    """
+
+    def __init__(self, n_frames: int, n: int, dtype: Any = np.float32) -> None:
+        self._iu = np.triu_indices(n)
+        self.data = np.zeros((n_frames, self._iu[0].size), dtype=dtype)
+        self.n = int(n)
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return (self.data.shape[0], self.n, self.n)
+
+    @property
+    def dtype(self) -> np.dtype[Any]:
+        return self.data.dtype
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.data.nbytes)
+
+    def __len__(self) -> int:
+        return int(self.data.shape[0])
+
+    def __setitem__(self, k: int, value: np.ndarray) -> None:
+        self.data[k] = np.asarray(value)[self._iu]
+
+    def __getitem__(self, k: int) -> np.ndarray:
+        full = np.empty((self.n, self.n))
+        full[self._iu] = self.data[k]
+        full.T[self._iu] = self.data[k]
+        return full
+
+    def __array__(self, dtype: Any = None, copy: Any = None) -> np.ndarray:
+        out = np.stack([self[k] for k in range(len(self))]) if len(self) else np.zeros(
+            self.shape)
+        return out if dtype is None else out.astype(dtype)
+
+
 def rts_smooth(
     x_f: np.ndarray,
-    P_f: np.ndarray,
+    P_f: np.ndarray | PackedCovariances,
     Q: np.ndarray,
     F: np.ndarray | None = None,
     *,
@@ -321,7 +364,7 @@ def rts_smooth(
     Parameters
     ----------
     x_f : ``(N, n)`` filtered (posterior) states.
-    P_f : ``(N, n, n)`` filtered covariances.
+    P_f : ``(N, n, n)`` filtered covariances (or a :class:`PackedCovariances`).
     Q : process noise added when predicting frame k from k-1: ``(N, n)`` diagonals or
         ``(N, n, n)`` (row 0 unused).
     F : None (identity), ``(n, n)`` constant or ``(N, n, n)`` per frame (``F[k]``: k-1 -> k).
@@ -456,7 +499,8 @@ class FilterOutput:
     Attributes
     ----------
     x : ``(N, n)`` posterior means.
-    P : ``(N, n, n)`` posterior covariances when asked (``keep_covariances``), else None.
+    P : ``(N, n, n)`` posterior covariances when asked (``keep_covariances``; a
+        :class:`PackedCovariances` with ``packed_covariances``), else None.
     P_final : ``(n, n)`` last posterior covariance.
     nis : ``(N,)`` normalised innovation squared ``y^T S^-1 y`` of each frame's update (NaN
         when no update).
@@ -469,7 +513,7 @@ class FilterOutput:
     """
 
     x: np.ndarray
-    P: np.ndarray | None
+    P: np.ndarray | PackedCovariances | None
     P_final: np.ndarray
     nis: np.ndarray
     n_rows: np.ndarray
@@ -503,6 +547,7 @@ def batch_filter(
     gate_threshold: float | None = None,
     keep_covariances: bool = False,
     covariance_dtype: type[np.floating[Any]] | np.dtype[Any] = np.float64,
+    packed_covariances: bool = False,
     n_h: int | None = None,
     hooks: Sequence[FilterHook] = (),
     z_fused: np.ndarray | None = None,
@@ -536,6 +581,8 @@ def batch_filter(
     keep_covariances : keep ``P`` of every frame (for a smoother).
     covariance_dtype : dtype they are kept in (``numpy.float32`` halves the memory; the
         smoother computes in float64 from them).
+    packed_covariances : keep only their upper triangles (:class:`PackedCovariances`):
+        half the memory again.
     n_h : number of leading states ``hx`` takes (default all ``n``).
     hooks : :class:`FilterHook` objects, called in order every frame that has information.
     z_fused, info_fused : ``(N, m)`` :func:`combine` of ``z``, ``info`` precomputed (optional;
@@ -571,7 +618,10 @@ def batch_filter(
     x = np.array(x0, dtype=float, copy=True)
     P = np.array(P0, dtype=float, copy=True)
     xs = np.zeros((N, n))
-    Ps = np.zeros((N, n, n), dtype=covariance_dtype) if keep_covariances else None
+    Ps: np.ndarray | PackedCovariances | None = None
+    if keep_covariances:
+        Ps = (PackedCovariances(N, n, covariance_dtype) if packed_covariances
+              else np.zeros((N, n, n), dtype=covariance_dtype))
     nis = np.full(N, np.nan)
     n_rows = np.zeros(N, dtype=np.int64)
     gated = np.zeros((N, S, J), dtype=bool)

@@ -907,6 +907,7 @@ def fuse(
             schedule=setup.schedule, lower=setup.lower, upper=setup.upper,
             gate_threshold=setup.gate_threshold, keep_covariances=setup.variant.rts,
             covariance_dtype=np.float32,  # RTS only; moves it < 1e-8 m (docs/fusion.md)
+            packed_covariances=True,  # upper triangles: half of that memory again
             n_h=setup.n_active, hooks=[*own, *hooks], z_fused=setup.z_fused,
             info_fused=setup.info_fused,
         )

@@ -44,6 +44,7 @@ from kinect_eval.evaluate import (
 )
 from kinect_eval.fusion import DEFAULT_VARIANTS, fuse, load_model, make_stream
 from kinect_eval.io.detect import load_markers, load_skeleton
+from kinect_eval.io.machine import trim_freed_memory
 from kinect_eval.io.manifest import load_session
 from kinect_eval.io.markersets import load_marker_set
 from kinect_eval.io.run_outputs import write_fused
@@ -56,7 +57,7 @@ from kinect_eval.provenance import (
 )
 from kinect_eval.recordings import JointCentres, SkeletonRecording
 from kinect_eval.reference import reference_joint_centres
-from kinect_eval.results import CameraEval, FusedEval, RunOptions, TrialResult
+from kinect_eval.results import ERROR_DTYPE, CameraEval, FusedEval, RunOptions, TrialResult
 from kinect_eval.segments import segment_lengths
 from kinect_eval.timealign import alignment_pair, resample
 
@@ -370,6 +371,7 @@ def prepare_trial(ctx: RunContext, trial_index: int) -> TrialPrep:
     sensor and the file it concerns.
     """
     prep: TrialPrep = _named(_prepare_trial, ctx, trial_index)
+    trim_freed_memory()  # the loaders' parsed text and the cameras' intermediates
     return prep
 
 
@@ -398,12 +400,16 @@ def _prepare_trial(ctx: RunContext, trial_index: int, at: _Where) -> TrialPrep:
         names = list(ref.names)
         est = rec.canonical(names)
         rot, tr = to_mocap[sid]
+        # stored as float32 (ERROR_DTYPE): the statistics are accumulated in float64
         by_frame = {
-            "body": joint_errors_m(est, names, ref_at.positions_m, ref_at.names, frame="body"),
+            "body": joint_errors_m(est, names, ref_at.positions_m, ref_at.names,
+                                   frame="body").astype(ERROR_DTYPE),
             "world": joint_errors_m(apply_transform(est, rot, tr), names, ref_at.positions_m,
-                                    ref_at.names, frame="world")}
+                                    ref_at.names, frame="world").astype(ERROR_DTYPE)}
         err = by_frame[opts.frame]
-        lengths, seg_err = segment_errors_m(est, names, ref_at.positions_m, ref_at.names)
+        lengths, seg_err = (a.astype(ERROR_DTYPE) for a in
+                            segment_errors_m(est, names, ref_at.positions_m, ref_at.names))
+        del est, ref_at
         cams.append(CameraEval(
             sensor_id=sid, sensor_model=spec.model, placement_deg=float(spec.placement_deg),
             joint_err_m=err, seg_len_m=lengths, seg_err_m=seg_err, offset_s=off[0],
@@ -460,7 +466,8 @@ def _prepare_trial(ctx: RunContext, trial_index: int, at: _Where) -> TrialPrep:
         trial_id=trial.id, task=trial.task, n_mocap_frames=loaded.n_mocap_frames,
         reference=ref, cameras=cams, calibration=calibration, fusion=fusion_inputs,
         timings_s=timings,
-        reference_seg_len_m=np.stack([ref_len[sg] for sg in SEGMENTS], axis=1),
+        reference_seg_len_m=np.stack([ref_len[sg] for sg in SEGMENTS],
+                                     axis=1).astype(ERROR_DTYPE),
     )
 
 
@@ -513,8 +520,10 @@ def fuse_variant(ctx: RunContext, trial_id: str, reference: JointCentres, fi: Fu
     except KinectEvalError as exc:
         raise RunStageError(f"trial {trial_id}, {fi.sensor_model} fusion {variant}: "
                             f"registration of the fused skeleton to the mocap: {exc}") from exc
-    body = joint_errors_m(pos, names, ref_at.positions_m, ref_at.names, frame="body")
-    lengths, seg_err = segment_errors_m(pos, names, ref_at.positions_m, ref_at.names)
+    body = joint_errors_m(pos, names, ref_at.positions_m, ref_at.names,
+                          frame="body").astype(ERROR_DTYPE)
+    lengths, seg_err = (a.astype(ERROR_DTYPE) for a in segment_errors_m(
+        pos, names, ref_at.positions_m, ref_at.names))
     t = timed(timings, f"fusion_{variant}", t)
     fe = FusedEval(
         sensor_model=fi.sensor_model, variant=str(variant), sensors=fi.sensors,
@@ -542,7 +551,7 @@ def _score_world(ctx: RunContext, trial_id: str, fe: FusedEval, rotation: np.nda
     assert fe.positions_m is not None and fe.reference_m is not None
     pos_mocap = apply_transform(fe.positions_m, rotation, translation_m)
     world = joint_errors_m(pos_mocap, list(fe.names), fe.reference_m.astype(float),
-                           list(fe.reference_names), frame="world")
+                           list(fe.reference_names), frame="world").astype(ERROR_DTYPE)
     fe.joint_err_by_frame["world"] = world
     fe.joint_err_m = fe.joint_err_by_frame[ctx.options.frame]
     fe.positions_m = fe.reference_m = None

@@ -246,6 +246,33 @@ def test_rts_from_float32_covariances_and_a_schedule():
     np.testing.assert_allclose(xs_s, xs, atol=1e-12)
 
 
+def test_packed_covariances_keep_the_smoother_s_answer():
+    """Upper triangles only (half the memory): in float64 the smoothed states equal the full
+    matrices' (a covariance is symmetric); in float32 the joint centres stay < 1e-5 m of the
+    float64 smoother, and the storage is n(n+1)/2 values per frame."""
+    x0, P0, z, info, kin, Q = _model_generated(q_scale=0.3, n_frames=120, seed=6)
+    out = ekf.batch_filter(x0, P0, z, info, kin, Q, keep_covariances=True)
+    pk = ekf.batch_filter(x0, P0, z, info, kin, Q, keep_covariances=True,
+                          packed_covariances=True)
+    pk32 = ekf.batch_filter(x0, P0, z, info, kin, Q, keep_covariances=True,
+                            covariance_dtype=np.float32, packed_covariances=True)
+    n = x0.size
+    assert isinstance(pk.P, ekf.PackedCovariances) and pk.P.shape == out.P.shape
+    assert pk32.P.nbytes == 120 * n * (n + 1) // 2 * 4
+    np.testing.assert_array_equal(pk.x, out.x)
+    for k in (0, 57, -1):  # the full matrix back, symmetric, negative index too
+        np.testing.assert_allclose(pk.P[k], out.P[k], rtol=0, atol=1e-14)
+        np.testing.assert_array_equal(pk.P[k], pk.P[k].T)
+    np.testing.assert_allclose(np.asarray(pk.P), out.P, atol=1e-14)
+    xs, _ = ekf.rts_smooth(out.x, out.P, Q)
+    xs_pk, _ = ekf.rts_smooth(pk.x, pk.P, Q)
+    np.testing.assert_allclose(xs_pk, xs, atol=1e-10)
+    xs32, _ = ekf.rts_smooth(pk32.x, pk32.P, Q)
+    pos = np.array([kin.evaluate(x)[0].copy() for x in xs])
+    pos32 = np.array([kin.evaluate(x)[0].copy() for x in xs32])
+    assert np.abs(pos - pos32).max() < 1e-5
+
+
 def _textbook_joseph(x, P, y, H, r):
     """The Joseph-form update as in a textbook, on the rows given."""
     S = H @ P @ H.T + np.diag(r)
