@@ -31,9 +31,10 @@ def test_ten_minute_trial_end_to_end(tmp_path):
         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     _, stderr = proc.communicate()
     assert proc.returncode == 0, stderr.decode()
-    # the largest child of this test process: the run (issue 15: < 2.5 GB for an hour)
+    # the largest child of this test process: the run. Issue 15's targets, 500 MB constant
+    # and 0.5 MB per recorded second, give 800 MB for 10 minutes (measured ~450-600 MB)
     peak_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
-    assert peak_mb < 1500, peak_mb
+    assert peak_mb < 500 + 0.5 * LENGTH_S, peak_mb
     t2 = pd.read_csv(out / "table2_joint_errors.csv")
     total = t2[(t2["joint"] == "total")]
     # every camera and fused variant evaluated over about 10 minutes at 30 Hz
