@@ -10,9 +10,13 @@ variants) as a child process, and records its wall time and peak RSS (``os.wait4
 ``value = constant + slope × recorded seconds`` by least squares for both and writes them under
 the key ``scaling`` of ``--out`` (the other keys of an existing file are kept):
 
-    scaling: {lengths: {"30": {recorded_s, wall_s, peak_rss_mb}, ...},
+    scaling: {lengths: {"30": {recorded_s, wall_s, peak_rss_mb, run_peak_rss_mb}, ...},
               wall_s_per_recorded_s, wall_s_constant, rss_mb_per_recorded_s, rss_mb_constant,
-              wall_quadratic_share, meta}
+              run_rss_mb_per_recorded_s, run_rss_mb_constant, wall_quadratic_share, meta}
+
+``peak_rss_mb`` is wait4's peak of the command, which also counts the C3D writer's forked
+children (with the pages they share with the run); ``run_peak_rss_mb`` is the run's own
+(run.json ``memory.peak_rss_mb``, RUSAGE_SELF).
 
 ``cpu_s`` (user + system of the child) is given beside the wall time: on a busy machine it
 is the honest figure. ``wall_quadratic_share`` is the share of the longest run's wall time
@@ -84,6 +88,13 @@ def run_once(session: Path, out: Path) -> tuple[float, float, float]:
     return wall, usage.ru_maxrss / 1024.0, usage.ru_utime + usage.ru_stime  # kB on Linux
 
 
+def run_own_peak_mb(out: Path) -> float:
+    """The run's own peak RSS (MB) as its run.json records it (``memory.peak_rss_mb``:
+    RUSAGE_SELF, without the C3D writer's forked children, which wait4's peak counts with
+    the pages they share with the run)."""
+    return float(json.loads((out / "run.json").read_text())["memory"]["peak_rss_mb"])
+
+
 def fit_line(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
     """(slope, constant) of the least-squares line."""
     a = np.stack([x, np.ones_like(x)], axis=1)
@@ -104,6 +115,7 @@ def write_results(rows: dict[str, dict[str, float]], out: Path) -> None:
     x = np.array([r["recorded_s"] for r in rows.values()])
     wall_slope, wall_const = fit_line(x, np.array([r["wall_s"] for r in rows.values()]))
     rss_slope, rss_const = fit_line(x, np.array([r["peak_rss_mb"] for r in rows.values()]))
+    own_slope, own_const = fit_line(x, np.array([r["run_peak_rss_mb"] for r in rows.values()]))
     cpu_slope, cpu_const = fit_line(x, np.array([r["cpu_s"] for r in rows.values()]))
     quad = quadratic_share(x, np.array([r["wall_s"] for r in rows.values()]))
     scaling = {
@@ -114,6 +126,8 @@ def write_results(rows: dict[str, dict[str, float]], out: Path) -> None:
         "cpu_s_constant": round(cpu_const, 2),
         "rss_mb_per_recorded_s": round(rss_slope, 4),
         "rss_mb_constant": round(rss_const, 1),
+        "run_rss_mb_per_recorded_s": round(own_slope, 4),
+        "run_rss_mb_constant": round(own_const, 1),
         "wall_quadratic_share": None if math.isnan(quad) else round(quad, 3),
         "meta": {
             "protocol": "colombel2020", "task": "squat", "cameras": 6, "jobs": 1,
@@ -145,11 +159,15 @@ def main(argv: list[str] | None = None) -> int:
     for length in lengths:
         session = simulate(length, work)
         rec = recorded_s(session)
-        wall, rss, cpu = run_once(session, work / f"out_{length:g}s")
+        out = work / f"out_{length:g}s"
+        wall, rss, cpu = run_once(session, out)
+        own = run_own_peak_mb(out)
         rows[f"{length:g}"] = {"recorded_s": round(rec, 3), "wall_s": round(wall, 2),
-                               "cpu_s": round(cpu, 2), "peak_rss_mb": round(rss, 1)}
+                               "cpu_s": round(cpu, 2), "peak_rss_mb": round(rss, 1),
+                               "run_peak_rss_mb": round(own, 1)}
         print(f"{length:6g} s trial ({rec:7.1f} s recorded): wall {wall:7.1f} s, "
-              f"CPU {cpu:7.1f} s, peak RSS {rss:7.1f} MB", flush=True)
+              f"CPU {cpu:7.1f} s, peak RSS {rss:7.1f} MB (the run itself {own:7.1f} MB)",
+              flush=True)
         if len(rows) >= 2:  # written after each length from the second on
             write_results(rows, Path(a.out))
     return 0

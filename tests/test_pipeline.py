@@ -245,6 +245,7 @@ def test_run_json_is_enough_to_rerun(run1, session):
     assert str((session / "session.toml").resolve()) in {str(Path(p).resolve())
                                                          for p in run["inputs"]}
     assert all(len(h) == 64 for h in run["inputs"].values())
+    assert 50 < run["memory"]["peak_rss_mb"] < 4000  # the main process's own peak, MB
 
 
 def test_broken_file_fails_early_and_writes_nothing(session, tmp_path, capsys):

@@ -6,10 +6,11 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import os
+import resource
 from pathlib import Path
 
-__all__ = ["MEMORY_ENV", "MMAP_THRESHOLD_BYTES", "available_memory_mb", "return_freed_memory",
-           "trim_freed_memory"]
+__all__ = ["MEMORY_ENV", "MMAP_THRESHOLD_BYTES", "available_memory_mb", "own_peak_rss_mb",
+           "return_freed_memory", "trim_freed_memory"]
 
 #: arrays above this size get their own memory mapping, returned to the system when freed
 MMAP_THRESHOLD_BYTES = 128 * 1024
@@ -105,3 +106,9 @@ def available_memory_mb() -> float | None:
             raise KinectEvalError(f"{MEMORY_ENV}={env!r} is not a number of MB") from None
     values = [v for v in (_meminfo_mb("MemTotal"), _cgroup_limit_mb()) if v is not None]
     return min(values) if values else None
+
+
+def own_peak_rss_mb() -> float:
+    """This process's peak resident memory so far (MB; ``getrusage(RUSAGE_SELF)``: its
+    children, the run's workers and the C3D writer's forks, are not counted)."""
+    return float(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) / 1024.0  # kB on Linux

@@ -20,6 +20,7 @@ from kinect_eval.evaluate import (
 )
 from kinect_eval.io.c3d import write_c3d
 from kinect_eval.io.constraints import constraints_check
+from kinect_eval.io.machine import own_peak_rss_mb
 from kinect_eval.io.tables import write_joint_centres_csv
 from kinect_eval.manifest import Session
 from kinect_eval.provenance import (
@@ -92,6 +93,11 @@ def write_run_outputs(result: RunResult, session: Session, stage: Path, timings:
         "versions": vers,
         "constraints": constraints_check(),
         "timings_s": jsonable(timings_block(timings, result.trials)),
+        # the main process's own peak (with --jobs 1 the whole run but the C3D writer's
+        # short-lived forks); a wait4 peak of the command also counts those children
+        "memory": {"peak_rss_mb": round(own_peak_rss_mb(), 1),
+                   "scope": "this process (RUSAGE_SELF): worker processes and the C3D "
+                            "writer's child processes not counted"},
         "summary": result.summary,
     }
     (stage / "run.json").write_text(json.dumps(jsonable(run), indent=2, sort_keys=True),
