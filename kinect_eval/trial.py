@@ -62,7 +62,7 @@ from kinect_eval.segments import segment_lengths
 from kinect_eval.timealign import alignment_pair, resample
 
 __all__ = ["FirstPass", "FusionInput", "RunContext", "TrialPrep", "assemble_trial",
-    "chosen_sensors", "evaluate_trial", "fuse_variant", "fused_placements", "fusion_jobs",
+    "chosen_sensors", "fuse_variant", "fused_placements", "fusion_jobs",
     "mean_transform", "out_of_sample_registrations", "pooled_calibrations", "prepare_trial",
     "register_trial", "run_offset_estimates", "run_variants", "score_fused_world"]
 
@@ -607,11 +607,3 @@ def assemble_trial(prep: TrialPrep, fused: Sequence[tuple[FusedEval, dict[str, f
         fused=[fe for fe, _ in fused], calibration=prep.calibration, timings_s=timings,
         reference_seg_len_m=prep.reference_seg_len_m,
     )
-
-
-def evaluate_trial(ctx: RunContext, trial_index: int) -> TrialResult:
-    """Evaluate one trial of the session: raw cameras, then each fusion variant."""
-    prep = prepare_trial(ctx, trial_index)
-    fused = [fuse_variant(ctx, prep.trial_id, prep.reference, fi, v)
-             for fi, v in fusion_jobs(ctx, prep)]
-    return assemble_trial(prep, fused)
