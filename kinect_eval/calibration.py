@@ -36,11 +36,10 @@ from kinect_eval.joints import CANONICAL_JOINTS
 from kinect_eval.recordings import JointCentres, SkeletonRecording
 from kinect_eval.timealign import match_frames, resample
 
-__all__ = ["CalibrationResult", "MATCHES", "WEIGHTINGS", "apply_transform", "calibrate_points",
-    "calibrate_skeletons", "interpolate_frames", "invert_transform", "median_rule_weights",
-    "SkeletonPairs", "calibrate_pooled", "register_centres", "register_to_reference",
-    "rotation_angle",
-    "skeleton_pairs", "weighted_procrustes"]
+__all__ = ["CalibrationResult", "MATCHES", "SkeletonPairs", "WEIGHTINGS", "apply_transform",
+    "calibrate_points", "calibrate_pooled", "calibrate_skeletons", "interpolate_frames",
+    "invert_transform", "median_rule_weights", "register_centres", "register_to_reference",
+    "rotation_angle", "skeleton_pairs", "weighted_procrustes"]
 
 #: Weighting rules accepted by :func:`calibrate_skeletons` (``"auto"`` picks one).
 WEIGHTINGS = ("auto", "state", "median", "all")

@@ -248,9 +248,7 @@ def _evaluate_all(ctx: RunContext, n: int, jobs: int, tracker: _Tracker
                 tr = assemble_trial(prep, fused)
                 out.append(tr)
                 tracker.trial(tr)
-        if ctx.world_registration is not None:
-            score_fused_world(ctx, out)
-        return out, ctx
+        return _scored(ctx, out), ctx
 
     preps: dict[int, TrialPrep] = {}
     fused_of: dict[int, list[tuple[FusedEval, dict[str, float]] | None]] = {}
@@ -286,10 +284,15 @@ def _evaluate_all(ctx: RunContext, n: int, jobs: int, tracker: _Tracker
                     tr = assemble_trial(prep, [x for x in fused_of.pop(i) if x is not None])
                     results[i] = tr
                     tracker.trial(tr)
-    out = [results[i] for i in range(n)]
+    return _scored(ctx, [results[i] for i in range(n)]), ctx
+
+
+def _scored(ctx: RunContext, trials: list[TrialResult]) -> list[TrialResult]:
+    """With several trials, the fused skeletons' world frame (it needs every trial's own
+    registration of them: :func:`score_fused_world`); a one-trial run scored it already."""
     if ctx.world_registration is not None:
-        score_fused_world(ctx, out)
-    return out, ctx
+        score_fused_world(ctx, trials)
+    return trials
 
 
 # --------------------------------------------------------------------------- tables
@@ -439,7 +442,7 @@ def _fusion_frames(session: Session, report: ValidationReport, placements: Seque
 #: memory model of a run (fitted by ``make bench-scaling``, see docs/run.md): a process
 #: needs MEMORY_BASE_MB plus MEMORY_MB_PER_RECORDED_S per second of its longest trial
 MEMORY_BASE_MB = 400.0
-MEMORY_MB_PER_RECORDED_S = 0.6  # measured 0.56 (make bench-scaling, 2026-12-22)
+MEMORY_MB_PER_RECORDED_S = 0.6  # measured 0.36-0.56, once 0.73 (make bench-scaling, 2026-12-22)
 
 
 def estimate_memory_mb(longest_trial_s: float, jobs: int) -> float:

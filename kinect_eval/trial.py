@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from kinect_eval.calibration import (
+    CalibrationResult,
     SkeletonPairs,
     apply_transform,
     calibrate_pooled,
@@ -356,11 +357,15 @@ def pooled_calibrations(first: Sequence[FirstPass]
         except KinectEvalError as exc:
             raise RunStageError(f"calibration of sensor {other} onto {items[0][0]} pooled "
                                 f"over the session's trials: {exc}") from exc
-        out[other] = (np.asarray(cal.rotation), np.asarray(cal.translation_m), {
-            "to_anchor": items[0][0], "via": "skeletons", "pooled_trials": len(items),
-            "residual_mm": float(cal.residual_mm), "frames_used": int(cal.frames_used),
-            "converged": bool(cal.converged)})
+        out[other] = (np.asarray(cal.rotation), np.asarray(cal.translation_m),
+                      {**_calibration_info(cal, items[0][0]), "pooled_trials": len(items)})
     return out
+
+
+def _calibration_info(cal: CalibrationResult, anchor_id: str) -> dict[str, Any]:
+    """What run.json records of a skeleton-to-skeleton calibration onto ``anchor_id``."""
+    return {"to_anchor": anchor_id, "via": "skeletons", "residual_mm": float(cal.residual_mm),
+            "frames_used": int(cal.frames_used), "converged": bool(cal.converged)}
 
 
 def prepare_trial(ctx: RunContext, trial_index: int) -> TrialPrep:
@@ -448,11 +453,7 @@ def _prepare_trial(ctx: RunContext, trial_index: int, at: _Where) -> TrialPrep:
                     time_offset_b_s=offsets[other.id][0] - offsets[anchor.id][0],
                 )
                 rot, trans = np.asarray(cal.rotation), np.asarray(cal.translation_m)
-                calibration[other.id].update({
-                    "to_anchor": anchor.id, "via": "skeletons",
-                    "residual_mm": float(cal.residual_mm), "frames_used": int(cal.frames_used),
-                    "converged": bool(cal.converged),
-                })
+                calibration[other.id].update(_calibration_info(cal, anchor.id))
             streams.append(make_stream(
                 recs[other.id], sensor_id=other.id, rotation=rot, translation_m=trans,
                 time_offset_s=offsets[other.id][0],

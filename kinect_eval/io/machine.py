@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import functools
 import os
 import resource
 from pathlib import Path
@@ -28,13 +29,12 @@ def return_freed_memory() -> bool:
     above 128 KiB in its own mapping. Measured on a 6-camera, 119 s trial: the fusion stage
     grew by 72 MB without it, 38 MB with it (docs/run.md).
     """
-    name = ctypes.util.find_library("c")
-    if not name:
+    libc = _libc()
+    if libc is None:
         return False
     try:
-        libc = ctypes.CDLL(name)
         return bool(libc.mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES))
-    except (OSError, AttributeError):
+    except AttributeError:
         return False
 
 
@@ -45,14 +45,26 @@ def trim_freed_memory() -> bool:
     6-camera, 119 s trial, 23 MB after validation and about 15 MB after each fusion variant.
     Called by the run between its stages; it changes no result.
     """
-    name = ctypes.util.find_library("c")
-    if not name:
+    libc = _libc()
+    if libc is None:
         return False
     try:
-        ctypes.CDLL(name).malloc_trim(0)
-    except (OSError, AttributeError):
+        libc.malloc_trim(0)
+    except AttributeError:
         return False
     return True
+
+
+@functools.lru_cache(maxsize=1)
+def _libc() -> ctypes.CDLL | None:
+    """The C library, looked up once (``find_library`` may run ``ldconfig``), or None."""
+    name = ctypes.util.find_library("c")
+    if not name:
+        return None
+    try:
+        return ctypes.CDLL(name)
+    except OSError:
+        return None
 
 
 #: environment variable overriding the memory a run may use (MB), e.g. for a shared machine
