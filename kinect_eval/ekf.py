@@ -316,8 +316,12 @@ class PackedCovariances:
     """
 
     def __init__(self, n_frames: int, n: int, dtype: Any = np.float32) -> None:
-        self._iu = np.triu_indices(n)
-        self.data = np.zeros((n_frames, self._iu[0].size), dtype=dtype)
+        rows, cols = np.triu_indices(n)
+        # flat positions of the upper triangle and of its mirror: 1-D takes and puts are
+        # about three times cheaper than 2-D fancy indexing (this runs every frame)
+        self._upper = (rows * n + cols).astype(np.intp)
+        self._lower = (cols * n + rows).astype(np.intp)
+        self.data = np.zeros((n_frames, rows.size), dtype=dtype)
         self.n = int(n)
 
     @property
@@ -336,13 +340,13 @@ class PackedCovariances:
         return int(self.data.shape[0])
 
     def __setitem__(self, k: int, value: np.ndarray) -> None:
-        self.data[k] = np.asarray(value)[self._iu]
+        self.data[k] = np.ravel(value)[self._upper]
 
     def __getitem__(self, k: int) -> np.ndarray:
-        full = np.empty((self.n, self.n))
-        full[self._iu] = self.data[k]
-        full.T[self._iu] = self.data[k]
-        return full
+        full = np.empty(self.n * self.n)
+        full[self._upper] = self.data[k]
+        full[self._lower] = self.data[k]
+        return full.reshape(self.n, self.n)
 
     def __array__(self, dtype: Any = None, copy: Any = None) -> np.ndarray:
         out = np.stack([self[k] for k in range(len(self))]) if len(self) else np.zeros(
