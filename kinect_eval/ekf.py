@@ -273,8 +273,11 @@ def project_bounds(
     keeping the joint centres) instead of jumping, and the covariance is conditioned on the
     constraint, ``P - P[:, A] P[A, A]^-1 P[A, :]`` (positive semi-definite, zero in the clamped
     directions until the next prediction adds ``Q``; this keeps a smoother from undoing the
-    clamp). A final clip guards against rounding and against states whose bound is violated
-    with zero variance. Returns new arrays, or the inputs when no bound is violated.
+    clamp). Both come from one Cholesky factor ``C`` of ``P[A, A]`` and ``V = C^-1 P[A, :]``
+    (``P[:, A] P[A, A]^-1 P[A, :] = V^T V``, exactly symmetric). A final clip guards against
+    rounding and against states whose bound is violated with zero variance, or whose
+    ``P[A, A]`` is only semi-definite (no Cholesky factor: the clip alone). Returns new arrays,
+    or the inputs when no bound is violated.
     """
     k = lower.shape[0]
     xs = x[:k]
@@ -282,23 +285,26 @@ def project_bounds(
     if not out_of.any():
         return x, P
     A = np.flatnonzero(out_of)
-    b = np.clip(xs[A], lower[A], upper[A])
-    PAA = P[np.ix_(A, A)]
+    a, n = A.size, x.shape[0]
     out = np.array(x, dtype=float, copy=True)
     P_new = P
-    if np.all(np.diag(PAA) > 0):
-        try:
-            G = np.linalg.solve(PAA, P[A, :])  # P[A,A]^-1 P[A,:]
-        except np.linalg.LinAlgError:
-            G = None
-        if G is not None:
-            out -= G.T @ (xs[A] - b)
-            P_new = P - P[:, A] @ G
-            P_new += P_new.T
-            P_new *= 0.5
-            P_new[A, :] = 0.0  # exactly conditioned: no variance left along the bound
-            P_new[:, A] = 0.0
-    np.clip(out[:k], lower, upper, out=out[:k])
+    R = np.empty((a, n + 1))  # [P[A, :], x[A] - b]
+    R[:, :n] = P[A]
+    PAA = R[:, A]
+    if (PAA.flat[:: a + 1] > 0).all():
+        C, info = lapack.dpotrf(PAA, lower=1, clean=1)  # P[A,A] = C C^T
+        if info == 0:  # else P[A,A] is only semi-definite: the clip below alone
+            xa = xs[A]
+            R[:, n] = xa - np.minimum(np.maximum(xa, lower[A]), upper[A])
+            V = blas.dtrsm(1.0, C, R, side=0, lower=1)  # C^-1 [P[A,:], x[A] - b]
+            Vp = V[:, :n]
+            out -= V[:, n] @ Vp  # P[:,A] P[A,A]^-1 (x[A] - b)
+            P_new = P - Vp.T @ Vp  # P[:,A] P[A,A]^-1 P[A,:] as V^T V: exactly symmetric
+            keep = np.ones(n)
+            keep[A] = 0.0  # exactly conditioned: no variance left along the bound
+            P_new *= keep
+            P_new *= keep[:, None]
+    np.minimum(np.maximum(out[:k], lower, out=out[:k]), upper, out=out[:k])
     return out, P_new
 
 

@@ -143,6 +143,36 @@ def test_project_bounds_moves_correlated_states():
     assert same is out and Ps is Pc
 
 
+def test_project_bounds_several_bounds_is_the_conditional_gaussian():
+    """Two violated bounds of a random 6-state Gaussian: the projected mean and covariance are
+    the conditional ones, computed here with an explicit inverse (an independent route)."""
+    rng = np.random.default_rng(3)
+    M = rng.normal(size=(6, 6))
+    P = M @ M.T + 0.5 * np.eye(6)
+    x = np.array([1.5, 0.2, -2.0, 0.3, 0.1, 0.0])
+    lo, hi = np.full(4, -1.0), np.full(4, 1.0)  # bounds on the first 4 states
+    out, Pc = ekf.project_bounds(x, P, lo, hi)
+    A, b = [0, 2], np.array([1.0, -1.0])
+    Pinv = np.linalg.inv(P[np.ix_(A, A)])
+    np.testing.assert_allclose(out, x - P[:, A] @ Pinv @ (x[A] - b), atol=1e-12)
+    cond = P - P[:, A] @ Pinv @ P[A, :]
+    cond[A, :] = 0.0
+    cond[:, A] = 0.0
+    np.testing.assert_allclose(Pc, cond, atol=1e-12)
+    assert np.array_equal(Pc, Pc.T)
+    assert lo[0] <= out[0] <= hi[0] and lo[2] <= out[2] <= hi[2]
+
+
+def test_project_bounds_semidefinite_block_is_only_clipped():
+    """Two violated bounds on perfectly correlated states (``P[A, A]`` singular): no factor,
+    so the state is clipped and the covariance left as it is."""
+    P = np.array([[1.0, 1.0, 0.5], [1.0, 1.0, 0.5], [0.5, 0.5, 1.0]])
+    x = np.array([2.0, 3.0, 0.0])
+    out, Pc = ekf.project_bounds(x, P, np.array([-1.0, -1.0]), np.array([1.0, 1.0]))
+    np.testing.assert_array_equal(out, [1.0, 1.0, 0.0])
+    assert Pc is P
+
+
 def test_ou_velocity_discretisation_equals_van_loan():
     """Exact F and Q of the damped constant-velocity model against Van Loan's method (matrix
     exponential of the continuous model: an independent computation)."""

@@ -475,14 +475,30 @@ def write_kinect2_csv(
     sdk = next((r.sdk_version for r in recs if r.sdk_version), None)
     out = [MAGIC] + ([f"# sdk_version={sdk}"] if sdk else []) + [",".join(header)]
     rows: list[tuple[float, int, str]] = []
+    # one %-template per row ("%.9f" is what f"{v:.9f}" prints); a row with a NaN position
+    # is formatted cell by cell (NaN as an empty cell)
+    cell = "%.9f,%.9f,%.9f" + (",%d" if with_state else "")
+    template = "%.9f,%d," + ",".join([cell] * layout.n_joints)
     for r in recs:
-        for i in range(r.n_frames):
-            cells = [f"{r.time_s[i]:.9f}", str(int(r.body_id))]
-            for k in range(layout.n_joints):
-                cells += [_fmt(v) for v in r.positions_m[i, k]]
-                if with_state:
-                    cells.append(str(int(r.state[i, k])))
-            rows.append((float(r.time_s[i]), int(r.body_id), ",".join(cells)))
+        pos = np.asarray(r.positions_m, dtype=float)
+        finite = np.isfinite(pos).reshape(r.n_frames, -1).all(axis=1)
+        if with_state:
+            vals = np.concatenate([pos, np.asarray(r.state, dtype=float)[:, :, None]], axis=2)
+        else:
+            vals = pos
+        flat = vals.reshape(r.n_frames, -1).tolist()
+        body = int(r.body_id)
+        for i, t in enumerate(r.time_s.tolist()):
+            if finite[i]:
+                line = template % (t, body, *flat[i])
+            else:
+                cells = [f"{t:.9f}", str(body)]
+                for k in range(layout.n_joints):
+                    cells += [_fmt(v) for v in r.positions_m[i, k]]
+                    if with_state:
+                        cells.append(str(int(r.state[i, k])))
+                line = ",".join(cells)
+            rows.append((float(t), body, line))
     rows.sort(key=lambda t: (t[0], t[1]))
     out += [t[2] for t in rows]
     write_text(path, "\n".join(out) + "\n")
