@@ -216,7 +216,9 @@ def _after_first_pass(ctx: RunContext, first: list[FirstPass]) -> RunContext:
     calibrations pooled over the trials."""
     own = {fp.trial_id: fp.own_registration for fp in first}
     return dataclasses.replace(ctx, world_registration=out_of_sample_registrations(own),
-                               camera_calibration=pooled_calibrations(first))
+                               camera_calibration=pooled_calibrations(first),
+                               first_pass={fp.trial_id: dataclasses.replace(fp, pairs={})
+                                           for fp in first})
 
 
 def _evaluate_all(ctx: RunContext, n: int, jobs: int, tracker: _Tracker

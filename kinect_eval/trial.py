@@ -10,6 +10,7 @@ one sensor model, scored; its skeleton written when the run has an output folder
 
 from __future__ import annotations
 
+import copy
 import functools
 import math
 import time
@@ -90,6 +91,10 @@ class RunContext:
     #: session pooled (:func:`pooled_calibrations`; the cameras are static). None: each
     #: trial calibrated on itself.
     camera_calibration: dict[str, tuple[np.ndarray, np.ndarray, dict[str, Any]]] | None = None
+    #: trial id -> what its first pass computed that the second would compute again, the
+    #: same way from the same files: its clock offsets and its cameras' own registrations
+    #: (:class:`FirstPass`); the second pass takes them instead of redoing them
+    first_pass: dict[str, FirstPass] | None = None
 
 
 def fused_placements(ctx: RunContext) -> tuple[float, ...]:
@@ -243,10 +248,15 @@ class _Loaded:
     clock_offsets: dict[str, Any] = field(default_factory=dict)  # kinect_eval.clocks.ClockOffset
 
 
+#: the stages only the first pass of a run does (the second takes their results)
+_ONCE = frozenset({"alignment", "registration", "calibration_pairs"})
+
+
 def _load_trial(ctx: RunContext, trial_index: int, at: _Where,
                 timings: dict[str, float] | None = None) -> _Loaded:
     """Loading, reference, clock offsets and each camera's own registration to the mocap on
-    this trial (in sample), each stage timed into ``timings``."""
+    this trial (in sample), each stage timed into ``timings``. The offsets and registrations
+    are taken from ``ctx.first_pass`` when it has this trial (the second pass of a run)."""
 
     if timings is None:
         timings = {}
@@ -267,6 +277,17 @@ def _load_trial(ctx: RunContext, trial_index: int, at: _Where,
     )
     del markers
     t = timed(timings, "reference", t)
+
+    known = None if ctx.first_pass is None else ctx.first_pass.get(trial.id)
+    if known is not None:
+        for k, v in known.timings_s.items():  # alignment and registration: done there, once
+            timings[k if k in _ONCE else f"first_pass_{k}"] = v
+        offsets = {sid: (c.offset_s, c.source, c.quality, c.trusted)
+                   for sid, c in known.clock_offsets.items()}
+        return _Loaded(session=session, trial=trial, n_mocap_frames=n_mocap_frames, ref=ref,
+                       recs=recs, offsets=offsets, own_registration=known.own_registration,
+                       calibration=copy.deepcopy(known.calibration),
+                       clock_offsets=known.clock_offsets)
 
     at.text = f"trial {trial.id}, clock offsets"
     clock_offsets = resolve_trial_offsets(
@@ -304,6 +325,14 @@ class FirstPass:
     trial_id: str
     own_registration: dict[str, tuple[np.ndarray, np.ndarray, float]]
     pairs: dict[str, tuple[str, SkeletonPairs]] = field(default_factory=dict)
+    #: the trial's clock offsets (``kinect_eval.clocks.ClockOffset`` per sensor) and the
+    #: registrations' run.json record (residual, frames used), for the second pass
+    clock_offsets: dict[str, Any] = field(default_factory=dict)
+    calibration: dict[str, dict[str, Any]] = field(default_factory=dict)
+    #: the first pass's stage timings (s), reported with the trial's (``alignment``,
+    #: ``registration`` and ``calibration_pairs`` as they are, loading and reference as
+    #: ``first_pass_loading`` and ``first_pass_reference``)
+    timings_s: dict[str, float] = field(default_factory=dict)
 
 
 def register_trial(ctx: RunContext, trial_index: int) -> FirstPass:
@@ -315,7 +344,9 @@ def register_trial(ctx: RunContext, trial_index: int) -> FirstPass:
 
 def _first_pass(ctx: RunContext, trial_index: int, at: _Where) -> FirstPass:
 
-    loaded = _load_trial(ctx, trial_index, at)
+    timings: dict[str, float] = {}
+    loaded = _load_trial(ctx, trial_index, at, timings)
+    t = time.perf_counter()
     pairs: dict[str, tuple[str, SkeletonPairs]] = {}
     if ctx.options.calibration == "cameras":
         for anchor, other in _fused_pairs(ctx, loaded.session):
@@ -325,7 +356,10 @@ def _first_pass(ctx: RunContext, trial_index: int, at: _Where) -> FirstPass:
                 loaded.recs[anchor.id], loaded.recs[other.id],
                 time_offset_b_s=loaded.offsets[other.id][0] - loaded.offsets[anchor.id][0],
             ).compact())
-    return FirstPass(loaded.trial.id, loaded.own_registration, pairs)
+    timed(timings, "calibration_pairs", t)
+    return FirstPass(loaded.trial.id, loaded.own_registration, pairs,
+                     clock_offsets=loaded.clock_offsets, calibration=loaded.calibration,
+                     timings_s=timings)
 
 
 def _fused_pairs(ctx: RunContext, session: Session) -> list[tuple[Any, Any]]:
