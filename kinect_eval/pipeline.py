@@ -57,6 +57,7 @@ from kinect_eval.evaluate import (
 )
 from kinect_eval.fusion import FusionConfig, parse_variant
 from kinect_eval.io.atomic import check_output_location, resolve_output_dir, staged_folder
+from kinect_eval.io.detect import loaded_once
 from kinect_eval.io.machine import available_memory_mb, return_freed_memory, trim_freed_memory
 from kinect_eval.io.manifest import load_session
 from kinect_eval.io.run_outputs import write_run_outputs
@@ -335,7 +336,18 @@ def run_session(
     :func:`kinect_eval.io.machine.available_memory_mb`), unless ``force_memory``.
     Outputs are staged in a temporary folder and moved into ``out_dir`` only when complete.
     Every stage is timed (``run.json`` ``timings_s``). All work runs with one BLAS thread.
+    Each input file is read once (:func:`kinect_eval.io.detect.loaded_once`), unless the
+    session's recordings are too large to be held.
     """
+    with loaded_once():
+        return _run_session(session_dir, out_dir, options, force=force, progress=progress,
+                            memory_limit_mb=memory_limit_mb, force_memory=force_memory)
+
+
+def _run_session(session_dir: str | Path, out_dir: str | Path | None,
+                 options: RunOptions | None, *, force: bool, progress: Progress | None,
+                 memory_limit_mb: float | None, force_memory: bool) -> RunResult:
+
     opts = options or RunOptions()
     return_freed_memory()  # long recordings: freed arrays leave the resident memory
     if opts.frame not in ("body", "world"):

@@ -13,8 +13,13 @@ raises :class:`UnknownFormatError` listing the known formats.
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
+
+import numpy as np
 
 from kinect_eval.errors import InputFileError, UnknownFormatError
 from kinect_eval.io.files import decode_text, read_input_bytes, sniff_text_encoding
@@ -22,7 +27,7 @@ from kinect_eval.io.kinect2_csv import KNOWN_FORMATS
 from kinect_eval.recordings import MarkerRecording, SkeletonRecording
 
 __all__ = ["MARKER_FORMATS", "SENSOR_OF_FORMAT", "detect_format", "load_any", "load_markers",
-    "load_skeleton", "marker_text_format"]
+    "load_skeleton", "loaded_once", "marker_text_format"]
 
 #: Formats that hold optical markers (read by :func:`load_markers`).
 MARKER_FORMATS = ("c3d", "trc", "vicon_csv", "marker_csv")
@@ -129,6 +134,72 @@ def marker_text_format(text: str, first: str) -> str | None:
     return None
 
 
+# ------------------------------------------------------------------ loaded once per run
+
+_R = TypeVar("_R", MarkerRecording, SkeletonRecording)
+
+
+class _Loaded:
+    """The recordings loaded inside one :func:`loaded_once` block, within a size budget."""
+
+    def __init__(self, budget_mb: float) -> None:
+        self.budget_bytes = budget_mb * 1e6
+        self.used_bytes = 0
+        self.items: dict[tuple[Any, ...], Any] = {}
+        self.hits = 0
+
+
+_LOADED: _Loaded | None = None
+
+
+@contextmanager
+def loaded_once(budget_mb: float = 64.0) -> Iterator[None]:
+    """Within the block, :func:`load_markers` and :func:`load_skeleton` load a file once: a
+    second call with the same file (same resolved path, size and modification time) and the
+    same arguments returns the recording the first call made. A run loads each recording
+    three times otherwise (validation, then both passes over the trials); worker processes
+    forked inside the block start with what was loaded before them.
+
+    The kept recordings' arrays are made read-only (they are shared); recordings are kept
+    only while their arrays total at most ``budget_mb`` (a lab's session of short trials
+    fits; a long recording is loaded again rather than held). Errors are not kept: a bad
+    file raises again. Blocks do not nest (the inner one is the outer one)."""
+    global _LOADED
+    if _LOADED is not None:
+        yield
+        return
+    _LOADED = _Loaded(budget_mb)
+    try:
+        yield
+    finally:
+        _LOADED = None
+
+
+def _once(kind: str, p: Path, args: tuple[Any, ...], load: Callable[[], _R]) -> _R:
+    cache = _LOADED
+    if cache is None:
+        return load()
+    try:
+        st = p.stat()
+        key: tuple[Any, ...] = (kind, str(p.resolve()), st.st_size, st.st_mtime_ns, args)
+    except OSError:
+        return load()  # the loader names the problem
+    hit = cache.items.get(key)
+    if hit is not None:
+        cache.hits += 1
+        return hit  # type: ignore[no-any-return]
+    rec = load()
+    arrays = [v for f in dataclasses.fields(rec)
+              if isinstance(v := getattr(rec, f.name), np.ndarray)]
+    size = sum(a.nbytes for a in arrays)
+    if cache.used_bytes + size <= cache.budget_bytes:
+        for a in arrays:
+            a.flags.writeable = False
+        cache.items[key] = rec
+        cache.used_bytes += size
+    return rec
+
+
 def load_markers(
     path: str | Path,
     *,
@@ -137,8 +208,15 @@ def load_markers(
     rate_hz: float | None = None,
 ) -> MarkerRecording:
     """Load a marker file of any supported format: C3D, TRC, Vicon Nexus CSV or a plain
-    ``LABEL (x)`` marker table (which needs ``rate_hz``)."""
+    ``LABEL (x)`` marker table (which needs ``rate_hz``). Inside :func:`loaded_once`, a file
+    already loaded with the same arguments is not read again."""
     p = Path(path)
+    return _once("markers", p, (subject, units, rate_hz),
+                 lambda: _load_markers(p, subject, units, rate_hz))
+
+
+def _load_markers(p: Path, subject: str | None, units: str | None,
+                  rate_hz: float | None) -> MarkerRecording:
     fmt = detect_format(p)
     if fmt == "c3d":
         from kinect_eval.io.c3d import load_c3d
@@ -171,8 +249,16 @@ def load_skeleton(
     """Load a Kinect 2 or Azure Kinect skeleton file of any supported format.
 
     ``sensor_model`` (``"kinect2"`` / ``"azure_kinect"``), when given, must agree with the file.
+    Inside :func:`loaded_once`, a file already loaded with the same arguments is not read
+    again.
     """
     p = Path(path)
+    return _once("skeleton", p, (sensor_model, sdk_version, units, body_id),
+                 lambda: _load_skeleton(p, sensor_model, sdk_version, units, body_id))
+
+
+def _load_skeleton(p: Path, sensor_model: str | None, sdk_version: str | None,
+                   units: str | None, body_id: int | None) -> SkeletonRecording:
     fmt = detect_format(p)
     if fmt in MARKER_FORMATS:
         raise InputFileError(p, f"a motion-capture marker file ({fmt}), not a depth-camera "

@@ -118,3 +118,50 @@ def test_real_files_detected(real_data: Path) -> None:
     assert detect_format(real_data / "pycgm" / "Movement_trial.c3d") == "c3d"
     assert detect_format(real_data / "pymocapviewer" / "azure_positions.csv") == "azure_csv"
     assert detect_format(real_data / "pymocapviewer" / "vicon.csv") == "marker_csv"
+
+
+def test_loaded_once_reads_a_file_once_per_block(files: dict[str, Path],
+                                                 rng: np.random.Generator) -> None:
+    """Inside the block the same file and arguments give the same (read-only) recording; a
+    rewritten file, other arguments, or leaving the block read it again."""
+    import os
+
+    from kinect_eval.io.detect import load_markers, loaded_once
+
+    k2 = files["kinect2_csv"]
+    outside = load_skeleton(k2)
+    assert outside.positions_m.flags.writeable
+    with loaded_once():
+        a = load_skeleton(k2)
+        assert load_skeleton(k2) is a
+        assert not a.positions_m.flags.writeable and not a.time_s.flags.writeable
+        with pytest.raises(ValueError):
+            a.positions_m[0, 0, 0] = 1.0
+        np.testing.assert_array_equal(a.positions_m, outside.positions_m)
+        assert load_skeleton(k2, sdk_version="2.0.1") is not a  # other arguments
+        m = load_markers(files["c3d"])
+        assert load_markers(files["c3d"]) is m
+        # the file rewritten (other content, later modification time): read again
+        new = skeleton(rng, "kinect2_25", n=12)
+        write_kinect2_csv(k2, new)
+        st = k2.stat()
+        os.utime(k2, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000_000))
+        b = load_skeleton(k2)
+        assert b is not a and b.n_frames == 12
+    assert load_skeleton(k2) is not b  # the block is over
+
+
+def test_loaded_once_budget_and_errors(files: dict[str, Path], tmp_path: Path) -> None:
+    """Past the budget a recording is loaded again, not kept; a bad file raises each time."""
+    from kinect_eval.io.detect import loaded_once
+
+    with loaded_once(budget_mb=0.0):
+        a = load_skeleton(files["kinect2_csv"])
+        assert load_skeleton(files["kinect2_csv"]) is not a
+        assert a.positions_m.flags.writeable
+    bad = tmp_path / "bad.csv"
+    bad.write_text("time_s,body_id\n0.0\n", encoding="utf-8")
+    with loaded_once():
+        for _ in range(2):
+            with pytest.raises((InputFileError, UnknownFormatError)):
+                load_skeleton(bad)
