@@ -187,7 +187,7 @@ def _once(kind: str, p: Path, args: tuple[Any, ...], load: Callable[[], _R]) -> 
     hit = cache.items.get(key)
     if hit is not None:
         cache.hits += 1
-        return hit  # type: ignore[no-any-return]
+        return hit
     rec = load()
     arrays = [v for f in dataclasses.fields(rec)
               if isinstance(v := getattr(rec, f.name), np.ndarray)]
