@@ -47,10 +47,10 @@ def command(out_dir: Path, work_dir: Path, seed: int | None, n_seeds: int, jobs:
     from kinect_eval.io.published import load_published
     from kinect_eval.robustness import (
         PAPER_EVAL_SEEDS,
+        MultiseedRun,
         default_variants,
         fit_seed,
         paper_rows,
-        run_multiseed,
         tuning_record,
     )
     from kinect_eval.simulate import simulate_session
@@ -64,42 +64,51 @@ def command(out_dir: Path, work_dir: Path, seed: int | None, n_seeds: int, jobs:
                       tuned_parameters=tuple(str(p) for p in tuning.get("parameters", [])))
     label = "TUNED on it" if prov.fused_tuned else "never used for tuning or fitting"
     t0 = time.perf_counter()
-    click.echo(f"simulating the {PROTOCOL} protocol, evaluation seed {report_seed} ({label}), "
-               f"into {work_dir}")
-    simulate_session(work_dir, protocol=PROTOCOL, seed=report_seed, force=True)
-    t1 = time.perf_counter()
-    click.echo(f"  {t1 - t0:.1f} s; running the evaluation into {out_dir}")
-    # the run's default variants, plus "the best of ours" when it is not one of them, so
-    # that the reported seed has every column of the multi-seed summary
-    run_variants = tuple(dict.fromkeys((*DEFAULT_VARIANTS, *default_variants(PROTOCOL))))
-    bars = Progress(not quiet)
-    try:
-        result = run_session(work_dir, out_dir, RunOptions(jobs=jobs, variants=run_variants),
-                             force=True, progress=bars)
-    finally:
-        bars.close()
-    published = load_published(PROTOCOL)
-    text = comparison_markdown(result.table2, result.table3, result.improvements, published,
-                               provenance=prov)
-    t2 = time.perf_counter()
-    click.echo(f"  {t2 - t1:.1f} s")
-    if seeds:
-        if jobs is None:
-            jobs = default_jobs()
-        variants = default_variants(PROTOCOL)
-        have = paper_rows(result.table2, result.table3, result.improvements, report_seed,
-                          variants) if report_seed in seeds else []
-        click.echo(f"multi-seed summary over evaluation seeds {', '.join(map(str, seeds))} "
-                   f"(variants {', '.join(variants)}, {jobs} process(es))")
+    if jobs is None:
+        jobs = default_jobs()
+    variants = default_variants(PROTOCOL)
+    # the other evaluation seeds start at once in their own processes: they keep the cores
+    # busy while the reported seed is simulated, validated and reported (one process each)
+    with MultiseedRun(PROTOCOL, seeds, variants, jobs=jobs,
+                      skip=[report_seed] if report_seed in seeds else []) as background:
+        if seeds:
+            click.echo(f"multi-seed summary over evaluation seeds "
+                       f"{', '.join(map(str, seeds))} (variants {', '.join(variants)}): "
+                       f"{len(background.todo)} seed(s) started in {jobs} process(es)")
+        click.echo(f"simulating the {PROTOCOL} protocol, evaluation seed {report_seed} "
+                   f"({label}), into {work_dir}")
+        simulate_session(work_dir, protocol=PROTOCOL, seed=report_seed, force=True)
+        t1 = time.perf_counter()
+        click.echo(f"  {t1 - t0:.1f} s; running the evaluation into {out_dir}")
+        # the run's default variants, plus "the best of ours" when it is not one of them, so
+        # that the reported seed has every column of the multi-seed summary
+        run_variants = tuple(dict.fromkeys((*DEFAULT_VARIANTS, *variants)))
         bars = Progress(not quiet)
         try:
-            ms = run_multiseed(PROTOCOL, seeds, variants, jobs=jobs, have=have, progress=bars)
+            result = run_session(work_dir, out_dir,
+                                 RunOptions(jobs=jobs, variants=run_variants),
+                                 force=True, progress=bars)
         finally:
             bars.close()
-        write_text(out_dir / "multiseed.csv", ms.to_csv(index=False, float_format="%.3f"))
-        text = text.rstrip() + "\n\n" + multiseed_markdown(ms, published, prov)
-        _echo_multiseed(ms)
-        click.echo(f"  {time.perf_counter() - t2:.1f} s; wrote {out_dir}/multiseed.csv")
+        published = load_published(PROTOCOL)
+        text = comparison_markdown(result.table2, result.table3, result.improvements,
+                                   published, provenance=prov)
+        t2 = time.perf_counter()
+        click.echo(f"  {t2 - t1:.1f} s")
+        if seeds:
+            have = paper_rows(result.table2, result.table3, result.improvements, report_seed,
+                              variants) if report_seed in seeds else []
+            click.echo(f"multi-seed summary: waiting for {len(background.todo)} seed(s)")
+            bars = Progress(not quiet)
+            try:
+                ms = background.result(have, progress=bars)
+            finally:
+                bars.close()
+            write_text(out_dir / "multiseed.csv", ms.to_csv(index=False, float_format="%.3f"))
+            text = text.rstrip() + "\n\n" + multiseed_markdown(ms, published, prov)
+            _echo_multiseed(ms)
+            click.echo(f"  {time.perf_counter() - t2:.1f} s more; wrote "
+                       f"{out_dir}/multiseed.csv")
     write_text(out_dir / "comparison.md", text)
     click.echo(f"wrote {out_dir}/comparison.md (reported seed {report_seed}; total "
                f"{time.perf_counter() - t0:.1f} s)")

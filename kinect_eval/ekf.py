@@ -161,6 +161,7 @@ def information_update(
     *,
     whitened_out: np.ndarray | None = None,
     factor: tuple[np.ndarray, np.ndarray] | None = None,
+    information_out: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, float]:
     """Measurement update in the whitened information form, equal to :func:`update`.
 
@@ -185,6 +186,8 @@ def information_update(
         :func:`nis_whitened`: the NIS of other measurements against the same prior).
     factor : optional ``(L, Hw)`` of this ``P`` and ``H`` (:func:`whiten`), computed once when
         the prediction covariance is also needed before the update (the gate).
+    information_out : optional ``(n_h, n_h)`` array that receives ``G = I + Hw^T W Hw`` (for
+        :func:`nis_whitened`'s ``G_total``).
 
     Returns
     -------
@@ -202,7 +205,7 @@ def information_update(
         if whitened_out is not None:
             whitened_out[...] = Hw
     A = np.sqrt(w)[:, None] * Hw  # W^(1/2) Hw
-    G = A.T @ A  # (numpy: one syrk, symmetric)
+    G = np.matmul(A.T, A, out=information_out)  # (numpy: one syrk, symmetric)
     G.reshape(-1)[:: nh + 1] += 1.0  # I + Hw^T W Hw
     wy = w * y
     u = wy @ Hw
@@ -233,7 +236,8 @@ def whiten(
     return L, np.matmul(H, L[:nh, :nh], out=out)
 
 
-def nis_whitened(Hw: np.ndarray, y: np.ndarray, w: np.ndarray) -> np.ndarray:
+def nis_whitened(Hw: np.ndarray, y: np.ndarray, w: np.ndarray,
+                 G_total: np.ndarray | None = None) -> np.ndarray:
     """NIS of measurement sets against a prior, from its whitened Jacobian, batched.
 
     ``Hw`` ``(..., m, n_h)`` is ``H L`` with ``L L^T = P`` (:func:`information_update` writes
@@ -242,11 +246,23 @@ def nis_whitened(Hw: np.ndarray, y: np.ndarray, w: np.ndarray) -> np.ndarray:
     ``y_k^T (H P H^T + R_k)^-1 y_k`` over each set's rows (0 for a set without rows), by the
     Woodbury identity of :func:`information_update`: ``y^T W y - u^T (I + Hw^T W Hw)^-1 u``.
     One call for a whole block of frames: in :func:`batch_filter`, each sensor's NIS.
+
+    ``G_total`` ``(..., n_h, n_h)``, when given, is ``I + Hw^T (sum_k W_k) Hw`` (the fused
+    update's, :func:`information_update`'s ``information_out``): the last set's matrix is then
+    ``G_total - sum_{k<K-1} (G_k - I)`` instead of a product of its own.
     """
     nh = Hw.shape[-1]
+    K = w.shape[-2]
     Hk = Hw[..., None, :, :]  # (..., 1, m, n_h)
-    G = np.matmul(np.swapaxes(Hk, -1, -2), w[..., None] * Hk)  # (..., K, n_h, n_h)
-    G.reshape(*G.shape[:-2], -1)[..., :: nh + 1] += 1.0
+    if G_total is not None and K > 1:
+        G = np.empty((*w.shape[:-1], nh, nh))
+        np.matmul(np.swapaxes(Hk, -1, -2), w[..., :-1, :, None] * Hk, out=G[..., :-1, :, :])
+        # G_total holds the identity once: the last set's is the remainder
+        np.subtract(G_total, G[..., :-1, :, :].sum(axis=-3), out=G[..., -1, :, :])
+        G.reshape(*G.shape[:-2], -1)[..., :-1, :: nh + 1] += 1.0
+    else:
+        G = np.matmul(np.swapaxes(Hk, -1, -2), w[..., None] * Hk)  # (..., K, n_h, n_h)
+        G.reshape(*G.shape[:-2], -1)[..., :: nh + 1] += 1.0
     wy = w * y
     u = np.matmul(wy[..., None, :], Hk)[..., 0, :]  # (..., K, n_h)
     # u^T G^-1 u per set: LAPACK dposv one matrix at a time (numpy's batched solve is slower
@@ -651,6 +667,7 @@ def batch_filter(
         rows_fused = np.count_nonzero(info_fused > 0, axis=1)
         if blocks:
             hw_blk = np.empty((blk, m, nh))
+            g_blk = np.empty((blk, nh, nh))  # the fused update's I + Hw^T W Hw
             y_blk = np.empty((blk, S, m))
             w_blk = np.empty((blk, S, m))
             k_blk = np.empty(blk, dtype=np.int64)
@@ -658,7 +675,7 @@ def batch_filter(
 
     def flush() -> None:
         kk = k_blk[:nb]
-        s_nis[kk] = nis_whitened(hw_blk[:nb], y_blk[:nb], w_blk[:nb])
+        s_nis[kk] = nis_whitened(hw_blk[:nb], y_blk[:nb], w_blk[:nb], G_total=g_blk[:nb])
         s_rows[kk] = np.count_nonzero(w_blk[:nb] > 0, axis=2)
         s_nis[kk] = np.where(s_rows[kk] > 0, s_nis[kk], np.nan)
 
@@ -745,7 +762,7 @@ def batch_filter(
             try:
                 x_i, P_i, nis_k = information_update(
                     x, P, y_f, Hh, tot, whitened_out=hw_blk[nb] if blocks else None,
-                    factor=factor)
+                    factor=factor, information_out=g_blk[nb] if blocks else None)
             except FusionError:
                 pass  # prior only semi-definite (e.g. Q = 0 after a projection): Joseph
             else:

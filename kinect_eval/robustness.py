@@ -34,7 +34,8 @@ __all__ = ["BASELINE", "COLUMNS", "DEFAULT_SEEDS", "FAR_BETTER_RATIO", "FRAMES",
            "RobustnessOptions", "RobustnessResult", "SEED_BASE", "SEED_COLUMNS", "WITHIN_PCT",
            "all_profiles", "cell_verdicts", "default_variants", "describe", "evaluate_cell",
            "evaluate_paper_seed", "failing_cells", "fit_seed", "markdown_table", "multiseed",
-           "paper_rows", "rows_from_result", "run_matrix", "run_multiseed", "summarise",
+           "MultiseedRun", "paper_rows", "rows_from_result", "run_matrix",
+           "run_multiseed", "summarise",
            "tuning_record", "verdict_lines"]
 
 #: first matrix seed; the matrix uses DEFAULT_SEEDS[:n]
@@ -420,29 +421,71 @@ def run_multiseed(protocol: str, seeds: Sequence[int], variants: tuple[str, ...]
                   progress: Progress | None = None) -> pd.DataFrame:
     """:func:`multiseed` over ``seeds``; ``have`` holds rows already computed (the reported
     seed's run), their seeds are not run again. Seeds run in ``jobs`` processes."""
-    tuned = {int(s) for s in tuning_record(protocol).get("seeds", [])}
-    clash = sorted(tuned & set(seeds))
-    if clash:
-        raise KinectEvalError(f"seed(s) {', '.join(map(str, clash))} were used to tune the "
-                              "fusion settings: not evaluation seeds")
-    done = {int(r["seed"]) for r in have}
-    todo = [(protocol, int(s), variants) for s in seeds if int(s) not in done]
-    rows = list(have)
-    if progress:
-        progress("seeds", 0, len(todo))
-    if todo:
-        if jobs > 1 and len(todo) > 1:
-            with ProcessPoolExecutor(max_workers=min(jobs, len(todo))) as pool:
-                for i, r in enumerate(pool.map(evaluate_paper_seed, todo)):
-                    rows += r
-                    if progress:
-                        progress("seeds", i + 1, len(todo))
+    with MultiseedRun(protocol, seeds, variants, jobs=jobs,
+                      skip=[int(r["seed"]) for r in have]) as ms:
+        return ms.result(have, progress)
+
+
+class MultiseedRun:
+    """The seeds of :func:`run_multiseed` started in worker processes at once, collected
+    later: ``reproduce-paper`` runs its reported seed in the meantime, so the cores stay
+    busy while that run is in one of its one-process stages (simulation, validation, the
+    report). A context manager: leaving it stops the workers (queued seeds are dropped on
+    an error).
+
+    Parameters
+    ----------
+    protocol, seeds, variants : as :func:`run_multiseed`.
+    jobs : worker processes (one seed each at a time; 1: the seeds run in this process,
+        in :meth:`result`).
+    skip : seeds not to run (their rows are given to :meth:`result`).
+    """
+
+    def __init__(self, protocol: str, seeds: Sequence[int], variants: tuple[str, ...], *,
+                 jobs: int = 1, skip: Sequence[int] = ()) -> None:
+        tuned = {int(s) for s in tuning_record(protocol).get("seeds", [])}
+        clash = sorted(tuned & {int(s) for s in seeds})
+        if clash:
+            raise KinectEvalError(f"seed(s) {', '.join(map(str, clash))} were used to tune "
+                                  "the fusion settings: not evaluation seeds")
+        done = {int(s) for s in skip}
+        self.todo = [(protocol, int(s), variants) for s in seeds if int(s) not in done]
+        self.jobs = max(1, int(jobs))
+        self._pool: ProcessPoolExecutor | None = None
+        self._futures: list[Any] = []
+
+    def __enter__(self) -> MultiseedRun:
+        if self.jobs > 1 and len(self.todo) > 1:
+            from kinect_eval.pipeline import _one_blas_thread_env, worker_init
+
+            with _one_blas_thread_env():
+                self._pool = ProcessPoolExecutor(max_workers=min(self.jobs, len(self.todo)),
+                                                 initializer=worker_init)
+                self._futures = [self._pool.submit(evaluate_paper_seed, a) for a in self.todo]
+        return self
+
+    def __exit__(self, exc_type: Any, *_: Any) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=exc_type is not None)
+            self._pool = None
+
+    def result(self, have: Sequence[dict[str, Any]] = (),
+               progress: Progress | None = None) -> pd.DataFrame:
+        """Wait for every seed (or run them here, with one job); the summary with ``have``."""
+        rows = list(have)
+        if progress:
+            progress("seeds", 0, len(self.todo))
+        if self._futures:
+            for i, fut in enumerate(self._futures):
+                rows += fut.result()
+                if progress:
+                    progress("seeds", i + 1, len(self.todo))
         else:
-            for i, a in enumerate(todo):
+            for i, a in enumerate(self.todo):
                 rows += evaluate_paper_seed(a)
                 if progress:
-                    progress("seeds", i + 1, len(todo))
-    return multiseed(rows)
+                    progress("seeds", i + 1, len(self.todo))
+        return multiseed(rows)
 
 
 def fit_seed(protocol: str) -> int:

@@ -346,6 +346,13 @@ def test_information_update_equals_textbook_joseph(rng):
             ys = rng.normal(size=(3, m))
             ws = rng.uniform(0.1, 10.0, (3, m)) * (rng.random((3, m)) < 0.8)
             got = ekf.nis_whitened(np.stack([Hw, Hw]), np.stack([ys, ys]), np.stack([ws, ws]))
+            # the last set's matrix from the fused one (information_out of the update whose
+            # information is the sets' sum): the same NIS
+            Gt = np.empty((nh, nh))
+            ekf.information_update(x, P, y_any, H, ws.sum(axis=0), information_out=Gt)
+            np.testing.assert_allclose(
+                ekf.nis_whitened(Hw[None], ys[None], ws[None], G_total=Gt[None])[0],
+                got[0], rtol=1e-9, atol=1e-10)
             for kk in range(3):
                 rk = ws[kk] > 0
                 Sk = Hn[rk] @ P @ Hn[rk].T + np.diag(1.0 / ws[kk, rk])
