@@ -28,7 +28,13 @@ check: $(STAMP)
 	$(BIN)/ruff check kinect_eval cli tests bench
 	$(BIN)/mypy
 
-bench: $(STAMP)
+# make bench also installs the optional "bench" extra (biorbd, for the side-by-side of issue 10)
+BENCH_STAMP := $(VENV)/.bench-installed
+$(BENCH_STAMP): $(STAMP)
+	PYTHONWARNINGS="ignore:Editable installation" $(BIN)/pip install -q -c constraints.txt -e '.[dev,bench]'
+	touch $(BENCH_STAMP)
+
+bench: $(BENCH_STAMP)
 	$(BIN)/python bench/run_bench.py --out reports/bench.json
 
 bench-scaling: $(STAMP)
