@@ -5,7 +5,9 @@ evaluation seed that was never used to fit the sensor models nor to tune the fus
 (the protocol's ``[fusion.tuning] seeds``), the evaluation of ``kinect-eval run``, and
 ``comparison.md`` placing every reproduced cell beside the published one, each column
 labelled FITTED, TUNED or PREDICTION; then the same totals and improvements over several
-evaluation seeds (``multiseed.csv`` and a section of ``comparison.md``).
+evaluation seeds (``multiseed.csv`` and a section of ``comparison.md``). Those seeds start
+first, in ``--jobs`` worker processes (:class:`kinect_eval.robustness.MultiseedRun`), and run
+beside the reported seed's simulation, run and report.
 """
 
 from __future__ import annotations

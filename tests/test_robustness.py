@@ -178,6 +178,33 @@ def test_multiseed_is_mean_min_max_of_every_quantity(world_run) -> None:
               & (ms["sensor_model"] == "kinect2")]["seed_7"].iloc[0] == pytest.approx(k2)
 
 
+def test_multiseed_run_refuses_tuning_seeds_and_skips_the_given_ones(monkeypatch) -> None:
+    """MultiseedRun (reproduce-paper's background seeds): a tuning seed is refused before
+    anything starts; the skipped seed is not run, its rows come from ``have``; every other
+    seed is run once (here in this process, jobs = 1)."""
+    import kinect_eval.robustness as rb
+
+    with pytest.raises(KinectEvalError, match=r"seed\(s\) 100 were used to tune"):
+        rb.MultiseedRun("colombel2020", (1, 100), ("H",))
+    ran = []
+
+    def fake(args):
+        _, seed, variants = args
+        ran.append(seed)
+        return [{"seed": seed, "quantity": "q", "sensor_model": "m", "column": "c",
+                 "value": float(seed)}]
+
+    monkeypatch.setattr(rb, "evaluate_paper_seed", fake)
+    have = [{"seed": 1, "quantity": "q", "sensor_model": "m", "column": "c", "value": 10.0}]
+    with rb.MultiseedRun("colombel2020", (1, 2, 3), ("H",), jobs=1, skip=[1]) as ms:
+        assert [a[1] for a in ms.todo] == [2, 3]
+        out = ms.result(have)
+    assert ran == [2, 3]
+    row = out.iloc[0]
+    assert (row["min"], row["max"], row["n_seeds"]) == (2.0, 10.0, 3)
+    assert row["mean"] == pytest.approx(5.0)
+
+
 def test_cell_verdicts_apply_item_3s_rule() -> None:
     """Beats both / within 5 % of a far better placed camera / fails, on the worst seed."""
     from kinect_eval.robustness import cell_verdicts, verdict_lines

@@ -153,7 +153,7 @@ _LOADED: _Loaded | None = None
 
 
 @contextmanager
-def loaded_once(budget_mb: float = 64.0) -> Iterator[None]:
+def loaded_once(budget_mb: float = 32.0) -> Iterator[None]:
     """Within the block, :func:`load_markers` and :func:`load_skeleton` load a file once: a
     second call with the same file (same resolved path, size and modification time) and the
     same arguments returns the recording the first call made. A run loads each recording

@@ -14,7 +14,7 @@ __all__ = ["MEMORY_ENV", "MMAP_THRESHOLD_BYTES", "available_memory_mb", "own_pea
            "return_freed_memory", "trim_freed_memory"]
 
 #: arrays above this size get their own memory mapping, returned to the system when freed
-MMAP_THRESHOLD_BYTES = 128 * 1024
+MMAP_THRESHOLD_BYTES = 1024 * 1024
 _M_MMAP_THRESHOLD = -3  # glibc malloc.h
 
 
@@ -26,8 +26,12 @@ def return_freed_memory() -> bool:
     mark never shrinks: a long recording's transient arrays (the smoother's covariances, a
     variant's intermediates) then stay in the process's resident memory. Fixing the threshold
     (``mallopt(M_MMAP_THRESHOLD)``, as ``MALLOC_MMAP_THRESHOLD_`` would) keeps every array
-    above 128 KiB in its own mapping. Measured on a 6-camera, 119 s trial: the fusion stage
-    grew by 72 MB without it, 38 MB with it (docs/run.md).
+    above :data:`MMAP_THRESHOLD_BYTES` (1 MiB) in its own mapping. Measured on a 6-camera,
+    119 s trial: the fusion stage grew by 72 MB without it, 38 MB with it (docs/run.md). The
+    threshold was 128 KiB until the arrays of a short trial (a 30 s trial's are a few hundred
+    kB) were seen to be mapped and unmapped over and over: at 1 MiB a seed of
+    ``reproduce-paper`` spends 1.2-1.5 s of system time instead of 3.7-4.8 s (1.29 M page
+    faults -> 0.36 M), while a long trial's arrays (MBs) still get their own mappings.
     """
     libc = _libc()
     if libc is None:
