@@ -46,7 +46,8 @@ from kinect_eval.timealign import match_frames
 
 __all__ = [
     "DEFAULT_VARIANTS", "FUSED_JOINTS", "FusionConfig", "FusionResult", "SensorStream",
-    "Variant", "fuse", "load_model", "make_stream", "parse_variant",
+    "Variant", "forward_key", "fuse", "fuse_variants", "load_model", "make_stream",
+    "parse_variant",
 ]
 
 #: The 18 joint centres of the human model, in the order of ``h(x)``.
@@ -883,11 +884,39 @@ def fuse(
     hooks : per-frame :class:`kinect_eval.ekf.FilterHook` objects (adaptive R, swap
         correction; see ``docs/fusion.md``). Their ``z`` / ``info`` are in the working frame.
     """
+    return fuse_variants(streams, model, (variant,), config, time_s, hooks=hooks)[0]
+
+
+def forward_key(variant: str | Variant) -> Variant:
+    """The part of a variant its forward filter depends on: everything but ``_rts`` (the
+    smoother is a backward pass over the forward filter's output)."""
+    return dataclasses.replace(parse_variant(variant), rts=False)
+
+
+def fuse_variants(
+    streams: Sequence[SensorStream],
+    model: HumanModel,
+    variants: Sequence[str | Variant],
+    config: FusionConfig | None = None,
+    time_s: np.ndarray | None = None,
+    *,
+    hooks: Sequence[ekf.FilterHook] = (),
+) -> list[FusionResult]:
+    """:func:`fuse` for several variants that share one forward filter (the same
+    :func:`forward_key`, e.g. ``noH_swap_gate`` and ``noH_swap_gate_rts``): the filter runs
+    once, the ``_rts`` ones are smoothed from its output. Each result is the one :func:`fuse`
+    gives for its variant (the same arithmetic). Raises :class:`KinectEvalError` when the
+    variants do not share a forward filter."""
     cfg = config or FusionConfig()
+    vs = [parse_variant(v) for v in variants]
+    if not vs or any(forward_key(v) != forward_key(vs[0]) for v in vs):
+        raise KinectEvalError("fuse_variants: the variants must differ only by _rts, got "
+                              + ", ".join(v.name for v in vs))
+    keep = any(v.rts for v in vs)
     # one BLAS thread: the filter's matrices (<= 91 states, 54 rows) gain nothing from more,
     # and extra threads fight with other processes for the cores (issue 10)
     with threadpool_limits(limits=1, user_api="blas"):
-        setup = initialise(streams, model, variant, cfg, time_s)
+        setup = initialise(streams, model, dataclasses.replace(vs[0], rts=keep), cfg, time_s)
         S, N, m = setup.z_s.shape
         own: list[Any] = []
         swap_hook: SwapDetector | None = None
@@ -905,21 +934,22 @@ def fuse(
         out = ekf.batch_filter(
             setup.x0, setup.P0, setup.z_s, setup.info_s, setup.kin, setup.Q, F=setup.F,
             schedule=setup.schedule, lower=setup.lower, upper=setup.upper,
-            gate_threshold=setup.gate_threshold, keep_covariances=setup.variant.rts,
+            gate_threshold=setup.gate_threshold, keep_covariances=keep,
             covariance_dtype=np.float32,  # RTS only; moves it < 1e-8 m (docs/fusion.md)
             packed_covariances=True,  # upper triangles: half of that memory again
             n_h=setup.n_active, hooks=[*own, *hooks], z_fused=setup.z_fused,
             info_fused=setup.info_fused,
         )
         ids = tuple(s.sensor_id for s in streams)
-        res = make_result(setup, out, model, ids)
+        results = [make_result(dataclasses.replace(setup, variant=v), out, model, ids)
+                   for v in vs]
     extra: dict[str, Any] = {}
     if swap_hook is not None:
         extra["swaps"] = swap_hook.counts(ids)
         extra["swapped"] = swap_hook.swapped
     if ar_hook is not None:
         extra["r_scale"] = ar_hook.alpha.reshape(S, -1, 3).mean(axis=2)
-    return dataclasses.replace(res, **extra) if extra else res
+    return [dataclasses.replace(r, **extra) if extra else r for r in results]
 
 
 def make_result(

@@ -84,9 +84,10 @@ from kinect_eval.trial import (
     TrialPrep,
     assemble_trial,
     chosen_sensors,
-    fuse_variant,
+    fuse_group,
     fused_placements,
     fusion_jobs,
+    in_run_order,
     out_of_sample_registrations,
     pooled_calibrations,
     prepare_trial,
@@ -243,10 +244,11 @@ def _evaluate_all(ctx: RunContext, n: int, jobs: int, tracker: _Tracker
             for i in range(n):
                 prep = prepare_trial(ctx, i)
                 fused = []
-                for fi, v in fusion_jobs(ctx, prep):
-                    fused.append(fuse_variant(ctx, prep.trial_id, prep.reference, fi, v))
+                for fi, vs in fusion_jobs(ctx, prep):
+                    fused += fuse_group(ctx, prep.trial_id, prep.reference, fi, vs)
                     trim_freed_memory()
-                    tracker.fused(fi.n_frames)
+                    tracker.fused(fi.n_frames * len(vs))
+                fused = in_run_order(ctx, prep, fused)
                 del prep.fusion[:]
                 tr = assemble_trial(prep, fused)
                 out.append(tr)
@@ -254,7 +256,7 @@ def _evaluate_all(ctx: RunContext, n: int, jobs: int, tracker: _Tracker
         return _scored(ctx, out), ctx
 
     preps: dict[int, TrialPrep] = {}
-    fused_of: dict[int, list[tuple[FusedEval, dict[str, float]] | None]] = {}
+    fused_of: dict[int, list[list[tuple[FusedEval, dict[str, float]]] | None]] = {}
     results: dict[int, TrialResult] = {}
     with _one_blas_thread_env(), ProcessPoolExecutor(max_workers=jobs,
                                                      initializer=worker_init) as pool:
@@ -275,16 +277,17 @@ def _evaluate_all(ctx: RunContext, n: int, jobs: int, tracker: _Tracker
                     preps[i] = prep
                     jobs_i = fusion_jobs(ctx, prep)
                     fused_of[i] = [None] * len(jobs_i)
-                    for kk, (fi, v) in enumerate(jobs_i):
-                        pending[pool.submit(fuse_variant, ctx, prep.trial_id, prep.reference,
-                                            fi, v)] = ("fuse", i, kk)
+                    for kk, (fi, vs) in enumerate(jobs_i):
+                        pending[pool.submit(fuse_group, ctx, prep.trial_id, prep.reference,
+                                            fi, vs)] = ("fuse", i, kk)
                 else:
-                    fe, tm = fut.result()
-                    fused_of[i][k] = (fe, tm)
-                    tracker.fused(fusion_jobs(ctx, preps[i])[k][0].n_frames)
+                    fused_of[i][k] = fut.result()
+                    fi, vs = fusion_jobs(ctx, preps[i])[k]
+                    tracker.fused(fi.n_frames * len(vs))
                 if i in preps and all(x is not None for x in fused_of[i]):
                     prep = preps.pop(i)
-                    tr = assemble_trial(prep, [x for x in fused_of.pop(i) if x is not None])
+                    done_i = [fe_t for x in fused_of.pop(i) if x is not None for fe_t in x]
+                    tr = assemble_trial(prep, in_run_order(ctx, prep, done_i))
                     results[i] = tr
                     tracker.trial(tr)
     return _scored(ctx, [results[i] for i in range(n)]), ctx

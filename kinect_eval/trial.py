@@ -44,7 +44,7 @@ from kinect_eval.evaluate import (
     joint_errors_m,
     segment_errors_m,
 )
-from kinect_eval.fusion import DEFAULT_VARIANTS, fuse, load_model, make_stream
+from kinect_eval.fusion import DEFAULT_VARIANTS, forward_key, fuse_variants, load_model, make_stream
 from kinect_eval.io.detect import load_markers, load_skeleton
 from kinect_eval.io.machine import trim_freed_memory
 from kinect_eval.io.manifest import load_session
@@ -64,7 +64,8 @@ from kinect_eval.segments import segment_lengths
 from kinect_eval.timealign import alignment_pair, resample
 
 __all__ = ["FirstPass", "FusionInput", "RunContext", "TrialPrep", "assemble_trial",
-    "chosen_sensors", "fuse_variant", "fused_placements", "fusion_jobs",
+    "chosen_sensors", "fuse_group", "fuse_variant", "fused_placements", "fusion_jobs",
+    "in_run_order",
     "mean_transform", "out_of_sample_registrations", "pooled_calibrations", "prepare_trial",
     "register_trial", "run_offset_estimates", "run_variants", "score_fused_world"]
 
@@ -522,6 +523,28 @@ def _model() -> HumanModel:
     return load_model()
 
 
+def fuse_group(ctx: RunContext, trial_id: str, reference: JointCentres, fi: FusionInput,
+               variants: Sequence[str]) -> list[tuple[FusedEval, dict[str, float]]]:
+    """The fusion variants of one job (:func:`fusion_jobs`: they share one forward filter,
+    :func:`kinect_eval.fusion.fuse_variants`) over one sensor model's cameras of one trial,
+    each evaluated as :func:`fuse_variant` does."""
+    t = time.perf_counter()
+    try:
+        results = fuse_variants(fi.streams, _model(), tuple(variants),
+                                config=ctx.protocol.fusion)
+    except KinectEvalError as exc:
+        raise RunStageError(f"trial {trial_id}, {fi.sensor_model} fusion "
+                            f"{'/'.join(variants)} of sensors {', '.join(fi.sensors)}: "
+                            f"{exc}") from exc
+    shared = (time.perf_counter() - t) / len(results)  # the filter's time, split evenly
+    out = []
+    for variant, res in zip(variants, results, strict=True):
+        fe, timings = _evaluate_fused(ctx, trial_id, reference, fi, str(variant), res)
+        timings[f"fusion_{variant}"] = timings.get(f"fusion_{variant}", 0.0) + shared
+        out.append((fe, timings))
+    return out
+
+
 def fuse_variant(ctx: RunContext, trial_id: str, reference: JointCentres, fi: FusionInput,
                  variant: str) -> tuple[FusedEval, dict[str, float]]:
     """One fusion variant over one sensor model's cameras of one trial, evaluated.
@@ -533,15 +556,14 @@ def fuse_variant(ctx: RunContext, trial_id: str, reference: JointCentres, fi: Fu
     a session of one trial is registered on itself at once. Returns the evaluation and its
     timings.
     """
+    return fuse_group(ctx, trial_id, reference, fi, (variant,))[0]
+
+
+def _evaluate_fused(ctx: RunContext, trial_id: str, reference: JointCentres, fi: FusionInput,
+                    variant: str, res: Any) -> tuple[FusedEval, dict[str, float]]:
 
     timings: dict[str, float] = {}
     t = time.perf_counter()
-    try:
-        res = fuse(fi.streams, _model(), variant=variant,
-                   config=ctx.protocol.fusion)
-    except KinectEvalError as exc:
-        raise RunStageError(f"trial {trial_id}, {fi.sensor_model} fusion {variant} of sensors "
-                            f"{', '.join(fi.sensors)}: {exc}") from exc
     names = list(res.names)
     ref_at = resample(reference, res.time_s)
     pos = np.asarray(res.positions_m)
@@ -625,8 +647,23 @@ def score_fused_world(ctx: RunContext, trials: Sequence[TrialResult]) -> None:
                                        + time.perf_counter() - t)
 
 
-def fusion_jobs(ctx: RunContext, prep: TrialPrep) -> list[tuple[FusionInput, str]]:
-    return [(fi, v) for fi in prep.fusion for v in run_variants(ctx)]
+def fusion_jobs(ctx: RunContext, prep: TrialPrep) -> list[tuple[FusionInput, tuple[str, ...]]]:
+    """One job per sensor model and forward filter: the run's variants that differ only by
+    ``_rts`` share one (:func:`fuse_group`), in the order of their first variant."""
+    groups: dict[Any, list[str]] = {}
+    for v in run_variants(ctx):
+        groups.setdefault(forward_key(v), []).append(v)
+    return [(fi, tuple(g)) for fi in prep.fusion for g in groups.values()]
+
+
+def in_run_order(ctx: RunContext, prep: TrialPrep,
+                 fused: Sequence[tuple[FusedEval, dict[str, float]]]
+                 ) -> list[tuple[FusedEval, dict[str, float]]]:
+    """The fused evaluations of a trial in the order of its sensor models, then of the run's
+    variants (as one job per variant would give them)."""
+    rank = {(fi.sensor_model, v): n for n, (fi, v) in enumerate(
+        (fi, v) for fi in prep.fusion for v in run_variants(ctx))}
+    return sorted(fused, key=lambda fe_t: rank[(fe_t[0].sensor_model, fe_t[0].variant)])
 
 
 def assemble_trial(prep: TrialPrep, fused: Sequence[tuple[FusedEval, dict[str, float]]]

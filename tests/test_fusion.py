@@ -250,6 +250,30 @@ def test_rts_reduces_error(model, uniform):
     assert es < 0.9 * e
 
 
+def test_variants_sharing_a_forward_filter_equal_separate_runs(model, uniform):
+    """fuse_variants runs the forward filter once for variants that differ only by _rts
+    (the swap detector and the gate included): each result equals fuse() of that variant
+    alone, array for array; variants with different forward filters are refused."""
+    from kinect_eval.errors import KinectEvalError
+    from kinect_eval.fusion import fuse_variants
+
+    t, x, pts = trajectory(model, 240, seed=9)
+    rng = np.random.default_rng(9)
+    streams = [stream("a", t, pts, 0.03, rng), stream("b", t, pts, 0.05, rng, theta=0.6)]
+    cfg = uniform()
+    pair = fuse_variants(streams, model, ("noH_swap_gate", "noH_swap_gate_rts"), cfg)
+    for got in pair:
+        alone = fuse(streams, model, got.variant, cfg)
+        np.testing.assert_array_equal(got.positions_m, alone.positions_m)
+        np.testing.assert_array_equal(got.x, alone.x)
+        np.testing.assert_array_equal(got.sensor_nis, alone.sensor_nis)
+        assert got.swaps == alone.swaps
+    assert [r.variant for r in pair] == ["noH_swap_gate", "noH_swap_gate_rts"]
+    assert not np.array_equal(pair[0].positions_m, pair[1].positions_m)  # smoothed
+    with pytest.raises(KinectEvalError, match="differ only by _rts"):
+        fuse_variants(streams, model, ("H", "noH_rts"), cfg)
+
+
 def test_output_timeline_and_time_matching(model, uniform):
     t, x, pts = trajectory(model, 120, seed=9)
     rng = np.random.default_rng(9)
