@@ -34,8 +34,8 @@ __all__ = ["BASELINE", "COLUMNS", "DEFAULT_SEEDS", "FAR_BETTER_RATIO", "FRAMES",
            "RobustnessOptions", "RobustnessResult", "SEED_BASE", "SEED_COLUMNS", "WITHIN_PCT",
            "all_profiles", "cell_verdicts", "default_variants", "describe", "evaluate_cell",
            "evaluate_paper_seed", "failing_cells", "fit_seed", "markdown_table", "multiseed",
-           "MultiseedRun", "paper_rows", "rows_from_result", "run_matrix",
-           "run_multiseed", "summarise",
+           "MultiseedRun", "paper_rows", "refuse_tuning_seeds", "rows_from_result",
+           "run_matrix", "run_multiseed", "summarise",
            "tuning_record", "verdict_lines"]
 
 #: first matrix seed; the matrix uses DEFAULT_SEEDS[:n]
@@ -88,6 +88,16 @@ def tuning_record(protocol: str) -> dict[str, Any]:
     from kinect_eval.io.protocol import load_protocol
 
     return dict(load_protocol(protocol).tuning)
+
+
+def refuse_tuning_seeds(protocol: str, seeds: Sequence[int], why: str) -> None:
+    """Raise :class:`KinectEvalError` when ``seeds`` include one of the protocol's
+    ``[fusion.tuning] seeds`` (``why`` ends the message)."""
+    tuned = {int(s) for s in tuning_record(protocol).get("seeds", [])}
+    clash = sorted(tuned & {int(s) for s in seeds})
+    if clash:
+        raise KinectEvalError(f"seed(s) {', '.join(map(str, clash))} were used to tune the "
+                              f"fusion settings{why}")
 
 
 def default_variants(protocol: str) -> tuple[str, ...]:
@@ -196,12 +206,9 @@ def run_matrix(options: RobustnessOptions | None = None, *,
         raise KinectEvalError(f"--jobs must be at least 1, not {opts.jobs}")
     if not opts.seeds:
         raise KinectEvalError("--seeds: give at least one seed")
-    tuned = {int(s) for s in tuning_record(opts.protocol).get("seeds", [])}
-    clash = sorted(tuned & set(opts.seeds))
-    if clash:
-        raise KinectEvalError(
-            f"seed(s) {', '.join(map(str, clash))} were used to tune the fusion settings "
-            f"([fusion.tuning] seeds of {opts.protocol}): the matrix must use other seeds")
+    refuse_tuning_seeds(opts.protocol, opts.seeds,
+                        f" ([fusion.tuning] seeds of {opts.protocol}): the matrix must use "
+                        "other seeds")
     profiles = tuple(opts.profiles) if opts.profiles else all_profiles()
     for p in profiles:
         if p != BASELINE:
@@ -443,11 +450,7 @@ class MultiseedRun:
 
     def __init__(self, protocol: str, seeds: Sequence[int], variants: tuple[str, ...], *,
                  jobs: int = 1, skip: Sequence[int] = ()) -> None:
-        tuned = {int(s) for s in tuning_record(protocol).get("seeds", [])}
-        clash = sorted(tuned & {int(s) for s in seeds})
-        if clash:
-            raise KinectEvalError(f"seed(s) {', '.join(map(str, clash))} were used to tune "
-                                  "the fusion settings: not evaluation seeds")
+        refuse_tuning_seeds(protocol, seeds, ": not evaluation seeds")
         done = {int(s) for s in skip}
         self.todo = [(protocol, int(s), variants) for s in seeds if int(s) not in done]
         self.jobs = max(1, int(jobs))
@@ -475,16 +478,13 @@ class MultiseedRun:
         rows = list(have)
         if progress:
             progress("seeds", 0, len(self.todo))
-        if self._futures:
-            for i, fut in enumerate(self._futures):
-                rows += fut.result()
-                if progress:
-                    progress("seeds", i + 1, len(self.todo))
-        else:
-            for i, a in enumerate(self.todo):
-                rows += evaluate_paper_seed(a)
-                if progress:
-                    progress("seeds", i + 1, len(self.todo))
+        done: Iterator[list[dict[str, Any]]] = (
+            (f.result() for f in self._futures) if self._futures
+            else map(evaluate_paper_seed, self.todo))
+        for i, seed_rows in enumerate(done):
+            rows += seed_rows
+            if progress:
+                progress("seeds", i + 1, len(self.todo))
         return multiseed(rows)
 
 

@@ -1,10 +1,11 @@
 """One trial of a run, stage by stage (called by :mod:`kinect_eval.pipeline`).
 
-:func:`register_trial` (each camera registered to the mocap, for the out-of-sample world
-frame), :func:`prepare_trial` (reference joint centres, clock offsets, raw cameras scored,
-the cameras to fuse calibrated onto the first), :func:`fuse_variant` (one fusion variant of
-one sensor model, scored; its skeleton written when the run has an output folder) and
-:func:`assemble_trial`. Everything a trial needs travels in a picklable
+:func:`register_trial` (the first pass: clock offsets, each camera registered to the mocap
+for the out-of-sample world frame, the skeleton pairs of the pooled camera calibration),
+:func:`prepare_trial` (reference joint centres, raw cameras scored, the cameras to fuse
+calibrated onto the first), :func:`fuse_group` (the fusion variants of one sensor model that
+share a forward filter, scored; their skeletons written when the run has an output folder)
+and :func:`assemble_trial`. Everything a trial needs travels in a picklable
 :class:`RunContext`, so the stages run unchanged in worker processes.
 """
 
@@ -64,7 +65,7 @@ from kinect_eval.segments import segment_lengths
 from kinect_eval.timealign import alignment_pair, resample
 
 __all__ = ["FirstPass", "FusionInput", "RunContext", "TrialPrep", "assemble_trial",
-    "chosen_sensors", "fuse_group", "fuse_variant", "fused_placements", "fusion_jobs",
+    "chosen_sensors", "fuse_group", "fused_placements", "fusion_jobs",
     "in_run_order",
     "mean_transform", "out_of_sample_registrations", "pooled_calibrations", "prepare_trial",
     "register_trial", "run_offset_estimates", "run_variants", "score_fused_world"]
@@ -527,7 +528,15 @@ def fuse_group(ctx: RunContext, trial_id: str, reference: JointCentres, fi: Fusi
                variants: Sequence[str]) -> list[tuple[FusedEval, dict[str, float]]]:
     """The fusion variants of one job (:func:`fusion_jobs`: they share one forward filter,
     :func:`kinect_eval.fusion.fuse_variants`) over one sensor model's cameras of one trial,
-    each evaluated as :func:`fuse_variant` does."""
+    each evaluated.
+
+    The body frame is scored here. The world frame needs the fused skeleton's registration
+    to the mocap from the *other* trials (out of sample, as for the cameras), so in a
+    session of several trials the fused joint centres and the reference at their instants
+    are kept (float32) until :func:`score_fused_world` has every trial's own registration;
+    a session of one trial is registered on itself at once. Returns each variant's
+    evaluation and timings, in the order of ``variants``.
+    """
     t = time.perf_counter()
     try:
         results = fuse_variants(fi.streams, _model(), tuple(variants),
@@ -543,20 +552,6 @@ def fuse_group(ctx: RunContext, trial_id: str, reference: JointCentres, fi: Fusi
         timings[f"fusion_{variant}"] = timings.get(f"fusion_{variant}", 0.0) + shared
         out.append((fe, timings))
     return out
-
-
-def fuse_variant(ctx: RunContext, trial_id: str, reference: JointCentres, fi: FusionInput,
-                 variant: str) -> tuple[FusedEval, dict[str, float]]:
-    """One fusion variant over one sensor model's cameras of one trial, evaluated.
-
-    The body frame is scored here. The world frame needs the fused skeleton's registration
-    to the mocap from the *other* trials (out of sample, as for the cameras), so in a
-    session of several trials the fused joint centres and the reference at their instants
-    are kept (float32) until :func:`score_fused_world` has every trial's own registration;
-    a session of one trial is registered on itself at once. Returns the evaluation and its
-    timings.
-    """
-    return fuse_group(ctx, trial_id, reference, fi, (variant,))[0]
 
 
 def _evaluate_fused(ctx: RunContext, trial_id: str, reference: JointCentres, fi: FusionInput,

@@ -72,7 +72,9 @@ class ValidationReport:
     """The outcome of :func:`validate_session`.
 
     ``recordings`` maps ``(trial id, source)`` to the loaded recording when asked for with
-    ``keep_recordings=True`` (so a pipeline need not load twice), else it is empty.
+    ``keep_recordings=True``, else it is empty. (A run does not use it: it reads each file
+    once through :func:`kinect_eval.io.detect.loaded_once`, which its worker processes
+    inherit.)
     ``warnings`` are worth a look but do not stop a run; ``notes`` are what the loaders
     reported doing (body picked, lines dropped), each prefixed with its file.
     """
