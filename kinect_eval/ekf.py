@@ -27,13 +27,14 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
-from scipy.linalg import blas, lapack
+from scipy.linalg import lapack
 
+from kinect_eval import kernels
 from kinect_eval.errors import FusionError
 
 __all__ = ["FilterHook", "FilterOutput", "Frame", "MeasurementFunction", "PackedCovariances",
            "batch_filter",
-           "combine", "information_update", "kalman_gain", "nis_whitened",
+           "combine", "information_update", "kalman_gain",
            "ou_velocity_discretisation", "predict", "project_bounds", "rts_smooth", "solve_spd",
            "update", "whiten"]
 
@@ -158,10 +159,6 @@ def information_update(
     y: np.ndarray,
     H: np.ndarray,
     w: np.ndarray,
-    *,
-    whitened_out: np.ndarray | None = None,
-    factor: tuple[np.ndarray, np.ndarray] | None = None,
-    information_out: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, float]:
     """Measurement update in the whitened information form, equal to :func:`update`.
 
@@ -173,7 +170,9 @@ def information_update(
 
     so the only systems are ``(n_h, n_h)`` and a row with ``w = 0`` simply does not count: no
     row selection. ``P+ = Z^T Z`` with ``Z = C^-1 L^T`` (``C C^T = G``) is symmetric positive
-    semi-definite by construction, like the Joseph form.
+    semi-definite by construction, like the Joseph form. Computed by the compiled
+    :func:`kinect_eval.kernels.update_frame` (which :func:`batch_filter` calls with each
+    sensor's NIS too).
 
     Parameters
     ----------
@@ -182,12 +181,6 @@ def information_update(
     H : ``(m, n_h)`` Jacobian with respect to the leading ``n_h <= n`` states (the others do
         not enter ``h``; ``(m, n)`` is the usual case).
     w : ``(m,)`` information, the diagonal of ``R^-1`` (>= 0; 0 = no row).
-    whitened_out : optional ``(m, n_h)`` array that receives ``Hw = H L`` (for
-        :func:`nis_whitened`: the NIS of other measurements against the same prior).
-    factor : optional ``(L, Hw)`` of this ``P`` and ``H`` (:func:`whiten`), computed once when
-        the prediction covariance is also needed before the update (the gate).
-    information_out : optional ``(n_h, n_h)`` array that receives ``G = I + Hw^T W Hw`` (for
-        :func:`nis_whitened`'s ``G_total``).
 
     Returns
     -------
@@ -197,85 +190,38 @@ def information_update(
     Raises :class:`FusionError` when ``P`` is not positive definite (the Joseph form, which
     accepts a semi-definite ``P``, is the fallback of :func:`batch_filter`).
     """
-    nh = H.shape[1]
-    if factor is None:
-        L, Hw = whiten(P, H, out=whitened_out)
-    else:
-        L, Hw = factor
-        if whitened_out is not None:
-            whitened_out[...] = Hw
-    A = np.sqrt(w)[:, None] * Hw  # W^(1/2) Hw
-    G = np.matmul(A.T, A, out=information_out)  # (numpy: one syrk, symmetric)
-    G.reshape(-1)[:: nh + 1] += 1.0  # I + Hw^T W Hw
-    wy = w * y
-    u = wy @ Hw
-    C, v, info = lapack.dposv(G, u, lower=1)  # C C^T = G, v = G^-1 u
-    if info != 0:  # I + (positive semi-definite): only a non-finite input gets here
-        raise FusionError("information matrix is not positive definite (non-finite values)")
-    nis = float(y @ wy - u @ v)
-    # P+ = Z^T Z, Z = C^-1 L^T: rows n_h: of L^T (L's other columns) stay as they are
-    Z = blas.dtrsm(1.0, C, L.T[:nh], side=0, lower=1)
-    if nh < x.shape[0]:
-        Z = np.vstack([Z, L.T[nh:]])
-    P_new = Z.T @ Z  # (numpy: one syrk, exactly symmetric)
-    x_new = x + L[:, :nh] @ v
-    return x_new, P_new, nis
+    f = _f64
+    m, nh = H.shape
+    none = np.empty((0, m))
+    status, x_new, P_new, nis, _, _ = kernels.update_frame(
+        f(x), f(P), f(H), np.zeros(m), f(y), f(w), none, none, _NO_FACTOR, np.empty((m, nh)))
+    _raise_status(status)
+    return x_new, P_new, float(nis)
 
 
-def whiten(
-    P: np.ndarray, H: np.ndarray, out: np.ndarray | None = None
-) -> tuple[np.ndarray, np.ndarray]:
-    """``L`` (lower Cholesky factor of ``P``, Fortran order) and ``Hw = H L[:n_h, :n_h]``, so
-    that ``H P H^T = Hw Hw^T`` (``H`` ``(m, n_h)`` of the leading states). Raises
+def _f64(a: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
+_NO_FACTOR = np.empty((0, 0))
+
+
+def _raise_status(status: int) -> None:
+    if status == 1:
+        raise FusionError("prior covariance is not positive definite")
+    if status == 2:
+        raise FusionError("non-finite values in the update (a NaN or infinite measurement, "
+                          "Jacobian or covariance)")
+
+
+def whiten(P: np.ndarray, H: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``L`` (lower Cholesky factor of ``P``) and ``Hw = H L[:n_h, :n_h]``, so that
+    ``H P H^T = Hw Hw^T`` (``H`` ``(m, n_h)`` of the leading states). Raises
     :class:`FusionError` when ``P`` is not positive definite."""
-    nh = H.shape[1]
-    L, info = lapack.dpotrf(P, lower=1, clean=1)
+    info, L, Hw = kernels.whiten(_f64(P), _f64(H))
     if info != 0:
         raise FusionError(f"prior covariance is not positive definite (Cholesky column {info})")
-    # H P H^T = Hw Hw^T (L lower: H L = [Hw, 0] when n_h < n)
-    return L, np.matmul(H, L[:nh, :nh], out=out)
-
-
-def nis_whitened(Hw: np.ndarray, y: np.ndarray, w: np.ndarray,
-                 G_total: np.ndarray | None = None) -> np.ndarray:
-    """NIS of measurement sets against a prior, from its whitened Jacobian, batched.
-
-    ``Hw`` ``(..., m, n_h)`` is ``H L`` with ``L L^T = P`` (:func:`information_update` writes
-    it), ``y`` and ``w`` ``(..., K, m)`` are K innovations against the same prior and their
-    information (diagonal ``R_k^-1``, 0 = no row). Returns ``(..., K)``
-    ``y_k^T (H P H^T + R_k)^-1 y_k`` over each set's rows (0 for a set without rows), by the
-    Woodbury identity of :func:`information_update`: ``y^T W y - u^T (I + Hw^T W Hw)^-1 u``.
-    One call for a whole block of frames: in :func:`batch_filter`, each sensor's NIS.
-
-    ``G_total`` ``(..., n_h, n_h)``, when given, is ``I + Hw^T (sum_k W_k) Hw`` (the fused
-    update's, :func:`information_update`'s ``information_out``): the last set's matrix is then
-    ``G_total - sum_{k<K-1} (G_k - I)`` instead of a product of its own.
-    """
-    nh = Hw.shape[-1]
-    K = w.shape[-2]
-    Hk = Hw[..., None, :, :]  # (..., 1, m, n_h)
-    if G_total is not None and K > 1:
-        G = np.empty((*w.shape[:-1], nh, nh))
-        np.matmul(np.swapaxes(Hk, -1, -2), w[..., :-1, :, None] * Hk, out=G[..., :-1, :, :])
-        # G_total holds the identity once: the last set's is the remainder
-        np.subtract(G_total, G[..., :-1, :, :].sum(axis=-3), out=G[..., -1, :, :])
-        G.reshape(*G.shape[:-2], -1)[..., :-1, :: nh + 1] += 1.0
-    else:
-        G = np.matmul(np.swapaxes(Hk, -1, -2), w[..., None] * Hk)  # (..., K, n_h, n_h)
-        G.reshape(*G.shape[:-2], -1)[..., :: nh + 1] += 1.0
-    wy = w * y
-    u = np.matmul(wy[..., None, :], Hk)[..., 0, :]  # (..., K, n_h)
-    # u^T G^-1 u per set: LAPACK dposv one matrix at a time (numpy's batched solve is slower
-    # for these sizes); G is symmetric, so G.T (Fortran order) is passed without a copy
-    Gf = G.reshape(-1, nh, nh)
-    uf = u.reshape(-1, nh)
-    q = np.empty(len(Gf))
-    for i in range(len(Gf)):
-        _, v, info = lapack.dposv(Gf[i].T, uf[i], lower=1)
-        if info != 0:
-            raise FusionError("information matrix is not positive definite (non-finite values)")
-        q[i] = uf[i] @ v
-    return np.asarray(np.einsum("...m,...m->...", y, wy) - q.reshape(u.shape[:-1]))
+    return L, Hw
 
 
 def project_bounds(
@@ -293,34 +239,13 @@ def project_bounds(
     (``P[:, A] P[A, A]^-1 P[A, :] = V^T V``, exactly symmetric). A final clip guards against
     rounding and against states whose bound is violated with zero variance, or whose
     ``P[A, A]`` is only semi-definite (no Cholesky factor: the clip alone). Returns new arrays,
-    or the inputs when no bound is violated.
+    or the inputs when no bound is violated. Computed by the compiled
+    :func:`kinect_eval.kernels.project_bounds`.
     """
-    k = lower.shape[0]
-    xs = x[:k]
-    out_of = (xs < lower) | (xs > upper)
-    if not out_of.any():
+    xs, Ps = _f64(x), _f64(P)
+    out, P_new = kernels.project_bounds(xs, Ps, _f64(lower), _f64(upper))
+    if out is xs and P_new is Ps:
         return x, P
-    A = np.flatnonzero(out_of)
-    a, n = A.size, x.shape[0]
-    out = np.array(x, dtype=float, copy=True)
-    P_new = P
-    R = np.empty((a, n + 1))  # [P[A, :], x[A] - b]
-    R[:, :n] = P[A]
-    PAA = R[:, A]
-    if (PAA.flat[:: a + 1] > 0).all():
-        C, info = lapack.dpotrf(PAA, lower=1, clean=1)  # P[A,A] = C C^T
-        if info == 0:  # else P[A,A] is only semi-definite: the clip below alone
-            xa = xs[A]
-            R[:, n] = xa - np.minimum(np.maximum(xa, lower[A]), upper[A])
-            V = blas.dtrsm(1.0, C, R, side=0, lower=1)  # C^-1 [P[A,:], x[A] - b]
-            Vp = V[:, :n]
-            out -= V[:, n] @ Vp  # P[:,A] P[A,A]^-1 (x[A] - b)
-            P_new = P - Vp.T @ Vp  # P[:,A] P[A,A]^-1 P[A,:] as V^T V: exactly symmetric
-            keep = np.ones(n)
-            keep[A] = 0.0  # exactly conditioned: no variance left along the bound
-            P_new *= keep
-            P_new *= keep[:, None]
-    np.minimum(np.maximum(out[:k], lower, out=out[:k]), upper, out=out[:k])
     return out, P_new
 
 
@@ -439,10 +364,6 @@ def rts_smooth(
 
 # --------------------------------------------------------------------------------------------
 # the filter loop
-
-#: frames per block of the per-sensor NIS (:func:`nis_whitened`) in :func:`batch_filter`
-_NIS_BLOCK = 64
-
 
 class MeasurementFunction(Protocol):
     """``h`` of the filter: ``evaluate(x) -> (h, H)`` with ``h`` ``(m,)`` and ``H = dh/dx``
@@ -657,27 +578,18 @@ def batch_filter(
         r_all = np.where(info_fused > 0, 1.0 / np.where(info_fused > 0, info_fused, 1.0), np.inf)
     has_info: np.ndarray = (np.ones(N, dtype=bool) if before or after
                             else np.asarray(info_fused.any(axis=1)))
-    # information form: each sensor's NIS is computed in blocks of frames (nis_whitened)
-    # from the whitened Jacobian that the update writes, the innovations and the information;
-    # with one sensor it is the update's own NIS (same rows, same R)
-    blk = _NIS_BLOCK
-    blocks = sensor_nis and S > 1
+    # information form: the compiled update (kernels.update_frame) also gives each sensor's
+    # NIS against the same prior; it takes each frame's (S, m) measurements contiguous
     if not joseph:
         zf_clean = np.where(info_fused > 0, z_fused, 0.0)
         rows_fused = np.count_nonzero(info_fused > 0, axis=1)
-        if blocks:
-            hw_blk = np.empty((blk, m, nh))
-            g_blk = np.empty((blk, nh, nh))  # the fused update's I + Hw^T W Hw
-            y_blk = np.empty((blk, S, m))
-            w_blk = np.empty((blk, S, m))
-            k_blk = np.empty(blk, dtype=np.int64)
-    nb = 0
-
-    def flush() -> None:
-        kk = k_blk[:nb]
-        s_nis[kk] = nis_whitened(hw_blk[:nb], y_blk[:nb], w_blk[:nb], G_total=g_blk[:nb])
-        s_rows[kk] = np.count_nonzero(w_blk[:nb] > 0, axis=2)
-        s_nis[kk] = np.where(s_rows[kk] > 0, s_nis[kk], np.nan)
+        z_t = np.ascontiguousarray(np.swapaxes(z, 0, 1), dtype=np.float64)  # (N, S, m)
+        info_t = np.ascontiguousarray(np.swapaxes(info, 0, 1), dtype=np.float64)
+        no_sensor = np.empty((0, m))
+        hw_buf = np.empty((m, nh))
+    if lower is not None and upper is not None:
+        lower = np.ascontiguousarray(lower, dtype=np.float64)
+        upper = np.ascontiguousarray(upper, dtype=np.float64)
 
     Hbuf: np.ndarray | None = None
     diag = slice(None, None, n + 1)
@@ -699,6 +611,8 @@ def batch_filter(
                 Ps[k] = P
             continue
         h, Hh = hx.evaluate(x[:nh])
+        h = np.ascontiguousarray(h, dtype=np.float64)  # (no copy for the model's buffers)
+        Hh = np.ascontiguousarray(Hh, dtype=np.float64)
         if nh < n and (joseph or per_sensor or after):
             if Hbuf is None:
                 Hbuf = np.zeros((m, n))
@@ -755,28 +669,22 @@ def batch_filter(
         n_fused = int(np.count_nonzero(tot > 0)) if changed or joseph else int(rows_fused[k])
         done = False
         if n_fused and not joseph:
-            if changed:
-                y_f = np.where(tot > 0, zk, 0.0) - h
+            if changed:  # the hooks' or the gate's measurements
+                zs_k, ws_k = (z_k, inf_used) if sensor_nis else (no_sensor, no_sensor)
+                zf_k = zk
             else:
-                y_f = zf_clean[k] - h
-            try:
-                x_i, P_i, nis_k = information_update(
-                    x, P, y_f, Hh, tot, whitened_out=hw_blk[nb] if blocks else None,
-                    factor=factor, information_out=g_blk[nb] if blocks else None)
-            except FusionError:
-                pass  # prior only semi-definite (e.g. Q = 0 after a projection): Joseph
-            else:
-                if sensor_nis and not blocks:
-                    s_nis[k, 0] = nis_k
-                    s_rows[k, 0] = n_fused
-                elif blocks:
-                    np.subtract(z_k, h, out=y_blk[nb])
-                    w_blk[nb] = inf_used
-                    k_blk[nb] = k
-                    nb += 1
-                    if nb == blk:
-                        flush()
-                        nb = 0
+                zs_k, ws_k = (z_t[k], info_t[k]) if sensor_nis else (no_sensor, no_sensor)
+                zf_k = zf_clean[k]
+            fL, fHw = (_NO_FACTOR, hw_buf) if factor is None else factor
+            status, x_i, P_i, nis_k, sn, sr = kernels.update_frame(
+                x, P, Hh, h, zf_k, tot, zs_k, ws_k, fL, fHw)
+            if status == 2:
+                _raise_status(status)
+            if status == 0:  # else the prior is only semi-definite (e.g. Q = 0 after a
+                # projection): the Joseph form below
+                if sensor_nis:
+                    s_nis[k] = sn
+                    s_rows[k] = sr
                 x, P = x_i, P_i
                 done = True
         if n_fused and not done:
@@ -813,7 +721,7 @@ def batch_filter(
                     HPHt=None if HPHt is None else HPHt[np.ix_(rows, rows)])
         if n_fused:
             if lower is not None and upper is not None:
-                x, P = project_bounds(x, P, lower, upper)
+                x, P = kernels.project_bounds(x, P, lower, upper)
             nis[k] = nis_k
             n_rows[k] = n_fused
         if after:
@@ -823,7 +731,5 @@ def batch_filter(
         xs[k] = x
         if Ps is not None:
             Ps[k] = P
-    if nb:
-        flush()
     return FilterOutput(x=xs, P=Ps, P_final=P, nis=nis, n_rows=n_rows, gated=gated,
                         sensor_nis=s_nis, sensor_rows=s_rows)

@@ -30,7 +30,7 @@ import numpy as np
 from scipy.stats import chi2
 from threadpoolctl import threadpool_limits
 
-from kinect_eval import ekf
+from kinect_eval import ekf, kernels
 from kinect_eval.adaptive_r import AdaptiveR
 from kinect_eval.errors import FusionError, KinectEvalError
 from kinect_eval.heuristics import body_yaw as _body_yaw
@@ -613,13 +613,8 @@ class SegmentLengthRows:
         J, K = int(n_points), len(pairs)
         self._J, self._K = J, K
         self._ab = [(3 * int(a), 3 * int(b)) for a, b in pairs]  # first rows of a and b
-        # W (K, 3J): the length rows' Jacobian is W H with W holding +u at b's and -u at a's
-        # three columns; the flat positions are fixed, u is written into them every frame
-        self._W = np.zeros((K, 3 * J))
-        pos = [k * 3 * J + b + c for k, (_, b) in enumerate(self._ab) for c in range(3)]
-        neg = [k * 3 * J + a + c for k, (a, _) in enumerate(self._ab) for c in range(3)]
-        self._idx = np.array(pos + neg, dtype=np.intp)
-        self._u = np.zeros(6 * K)  # [u, -u] of every segment, in the order of _idx
+        self._first_a = np.array([a for a, _ in self._ab], dtype=np.int64)
+        self._first_b = np.array([b for _, b in self._ab], dtype=np.int64)
         self._h = np.zeros(3 * (J + K))
         self._H: np.ndarray | None = None
 
@@ -629,27 +624,8 @@ class SegmentLengthRows:
         m = 3 * self._J
         if self._H is None or self._H.shape[1] != H.shape[1]:
             self._H = np.zeros((m + 3 * self._K, H.shape[1]))
-        out_h, out_H = self._h, self._H
-        out_h[:m] = h
-        out_H[:m] = H
-        # a few segments: plain floats cost less than numpy calls on 3-vectors
-        hl = h.tolist()
-        lengths: list[float] = []
-        u: list[float] = []
-        for a, b in self._ab:
-            dx, dy, dz = hl[b] - hl[a], hl[b + 1] - hl[a + 1], hl[b + 2] - hl[a + 2]
-            L = math.sqrt(dx * dx + dy * dy + dz * dz)
-            lengths.append(L)
-            L = max(L, 1e-9)
-            u += (dx / L, dy / L, dz / L)
-        ub = self._u
-        n3 = 3 * self._K
-        ub[:n3] = u
-        np.negative(ub[:n3], out=ub[n3:])
-        self._W.reshape(-1)[self._idx] = ub
-        out_h[m::3] = lengths
-        out_H[m::3] = self._W @ H
-        return out_h, out_H
+        kernels.length_rows(h, H, self._first_a, self._first_b, self._h, self._H)
+        return self._h, self._H
 
     def positions(self, x: np.ndarray) -> np.ndarray:
         """``(J, 3)`` joint centres of state ``x``."""

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
+from kinect_eval import kernels
 from kinect_eval.errors import ModelError
 
 __all__ = ["DofRow", "HumanModel", "Kinematics", "build_model", "inverse_kinematics"]
@@ -353,6 +354,7 @@ class Kinematics:
         sign = np.where(contrib.any(axis=1), Ma[col, np.arange(Ma.shape[1])[None, :]], 0.0)
         rows3 = np.arange(3 * npt)[:, None]
         self._flat = np.ascontiguousarray(rows3 * nv + np.repeat(col, 3, axis=0))
+        self._col = np.ascontiguousarray(np.repeat(col, 3, axis=0), dtype=np.int64)
         self._sign = np.ascontiguousarray(np.repeat(sign, 3, axis=0))
         self._mask = np.repeat(support, 3, axis=0).astype(float)  # (3 npt, nv)
         # Hq = A J with A (3 npt, 6) = [I_3, -skew(p_j)] per point; A (flattened) is linear in
@@ -401,6 +403,9 @@ class Kinematics:
         q += self._q0
         J = pin.computeJointJacobians(self._pm, self._data, q)  # (6, nv), WORLD
         h = self._h
+        if self._fast_positions and self._gather:  # compiled: one call for h and H
+            kernels.point_jacobian(J, q, self._pmask, self._col, self._sign, h, self._H)
+            return h, self._H
         if self._fast_positions:
             np.matmul(np.multiply(self._pmask, q, out=self._pq), J[:3].T,
                       out=h.reshape(-1, 3))

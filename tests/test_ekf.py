@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from kinect_eval import ekf
+from kinect_eval import ekf, kernels
 from kinect_eval.errors import FusionError
 from kinect_eval.io.models import load_model
 
@@ -312,10 +312,11 @@ def _textbook_joseph(x, P, y, H, r):
 
 
 def test_information_update_equals_textbook_joseph(rng):
-    """The whitened information form (batch_filter's fast path) against a Joseph update
-    written here, on random SPD data: all rows, missing rows (w = 0), H of the leading states
-    only (n_h < n, the CV model); and nis_whitened against each set's own innovation
-    covariance."""
+    """The whitened information form (batch_filter's fast path, compiled in
+    kernels.update_frame) against a Joseph update written here, on random SPD data: all rows,
+    missing rows (w = 0), H of the leading states only (n_h < n, the CV model); and each
+    sensor's NIS (kernels.update_frame) against its own innovation covariance, computed
+    here."""
     m = 12
     for n, nh in ((9, 9), (8, 8), (14, 9)):
         for _ in range(5):
@@ -331,8 +332,7 @@ def test_information_update_equals_textbook_joseph(rng):
             Hn[:, :nh] = H
             rows = w > 0
             xt, Pt, nist = _textbook_joseph(x, P, y[rows], Hn[rows], 1.0 / w[rows])
-            Hw = np.empty((m, nh))
-            xi, Pi, nisi = ekf.information_update(x, P, y_any, H, w, whitened_out=Hw)
+            xi, Pi, nisi = ekf.information_update(x, P, y_any, H, w)
             np.testing.assert_allclose(xi, xt, rtol=1e-10, atol=1e-10)
             np.testing.assert_allclose(Pi, Pt, rtol=1e-9, atol=1e-11)
             np.testing.assert_array_equal(Pi, Pi.T)
@@ -342,22 +342,36 @@ def test_information_update_equals_textbook_joseph(rng):
             xj, Pj, nisj = ekf.update(x, P, y[rows], Hn[rows], 1.0 / w[rows])
             np.testing.assert_allclose(xi, xj, rtol=1e-10, atol=1e-10)
             np.testing.assert_allclose(Pi, Pj, rtol=1e-9, atol=1e-11)
-            # NIS of other measurement sets against the same prior, batched
-            ys = rng.normal(size=(3, m))
+            # three sensors (one without rows on some draws): the fused update of their sum,
+            # and each one's NIS against the same prior; NaN marks where a sensor has no
+            # value, h is the prediction
+            h = rng.normal(size=m)
             ws = rng.uniform(0.1, 10.0, (3, m)) * (rng.random((3, m)) < 0.8)
-            got = ekf.nis_whitened(np.stack([Hw, Hw]), np.stack([ys, ys]), np.stack([ws, ws]))
-            # the last set's matrix from the fused one (information_out of the update whose
-            # information is the sets' sum): the same NIS
-            Gt = np.empty((nh, nh))
-            ekf.information_update(x, P, y_any, H, ws.sum(axis=0), information_out=Gt)
-            np.testing.assert_allclose(
-                ekf.nis_whitened(Hw[None], ys[None], ws[None], G_total=Gt[None])[0],
-                got[0], rtol=1e-9, atol=1e-10)
+            if rng.random() < 0.3:
+                ws[1] = 0.0
+            zs = np.where(ws > 0, h + rng.normal(size=(3, m)), np.nan)
+            wf = ws.sum(axis=0)
+            zf = np.where(wf > 0, np.nansum(np.nan_to_num(zs) * ws, axis=0)
+                          / np.where(wf > 0, wf, 1.0), 0.0)
+            status, xk, Pk, nisk, s_nis, s_rows = kernels.update_frame(
+                x, P, np.ascontiguousarray(H), h, zf, wf, zs, ws, np.empty((0, 0)),
+                np.empty((m, nh)))
+            assert status == 0
+            rf = wf > 0
+            xt, Pt, nist = _textbook_joseph(x, P, (zf - h)[rf], Hn[rf], 1.0 / wf[rf])
+            np.testing.assert_allclose(xk, xt, rtol=1e-10, atol=1e-10)
+            np.testing.assert_allclose(Pk, Pt, rtol=1e-9, atol=1e-11)
+            np.testing.assert_allclose(nisk, nist, rtol=1e-9)
             for kk in range(3):
                 rk = ws[kk] > 0
+                assert s_rows[kk] == rk.sum()
+                if not rk.any():
+                    assert np.isnan(s_nis[kk])
+                    continue
                 Sk = Hn[rk] @ P @ Hn[rk].T + np.diag(1.0 / ws[kk, rk])
-                want = ys[kk, rk] @ np.linalg.solve(Sk, ys[kk, rk]) if rk.any() else 0.0
-                np.testing.assert_allclose(got[:, kk], want, rtol=1e-9, atol=1e-12)
+                yk = zs[kk, rk] - h[rk]
+                np.testing.assert_allclose(s_nis[kk], yk @ np.linalg.solve(Sk, yk),
+                                           rtol=1e-9, atol=1e-12)
     with pytest.raises(FusionError, match="not positive definite"):
         ekf.information_update(np.zeros(2), np.diag([1.0, 0.0]), np.ones(1),
                                np.ones((1, 2)), np.ones(1))

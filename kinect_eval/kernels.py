@@ -1,0 +1,417 @@
+"""Compiled per-frame kernels of the filter (numba), issue 10 item 2.
+
+At the filter's sizes (46 states, up to 60 measurement rows) a frame is a few dozen BLAS and
+LAPACK calls of 5-10 µs each, and numpy's and f2py's own cost per call (argument checks,
+temporary arrays) was as large as the arithmetic: ``docs/fusion.md``, "Performance". These
+kernels do a frame's arithmetic in one compiled call: the joint centres and their Jacobian
+from pinocchio's joint Jacobians (:func:`point_jacobian`), the segment-length rows
+(:func:`length_rows`), the information-form update with each sensor's NIS
+(:func:`update_frame`) and the projection on the bounds (:func:`project_bounds`). They call
+the same BLAS / LAPACK as numpy and scipy (scipy's ``cython_blas`` / ``cython_lapack``; one
+thread under ``threadpoolctl``), and compute what :func:`kinect_eval.ekf.information_update`,
+:func:`~kinect_eval.ekf.nis_whitened` and :func:`~kinect_eval.ekf.project_bounds` compute
+(``tests/test_kernels.py`` checks them against the textbook Joseph-form update, a direct
+``S = H P H^T + R`` NIS and the projection's closed form).
+
+Arrays: float64, C-contiguous; matrices row-major. The LAPACK/BLAS routines are
+column-major: a row-major matrix is seen as its transpose, which the wrappers below account
+for. Compiled once and cached on disk (numba ``cache=True``, in ``__pycache__``).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import llvmlite.binding as _llvm
+import numpy as np
+from numba import njit, types
+from numba.extending import get_cython_function_address
+
+__all__ = ["length_rows", "point_jacobian", "project_bounds", "update_frame"]
+
+# BLAS / LAPACK from scipy's Cython bindings, as named external symbols: compiled code that
+# calls them by name can be cached (a ctypes function pointer cannot)
+for _lib, _name in (("blas", "dtrsm"), ("blas", "dsyrk"), ("lapack", "dpotrf")):
+    _llvm.add_symbol(f"kinect_eval_{_name}",
+                     get_cython_function_address(f"scipy.linalg.cython_{_lib}", _name))
+_vp = types.voidptr
+_dtrsm: Any = types.ExternalFunction("kinect_eval_dtrsm", types.void(*([_vp] * 11)))
+_dsyrk: Any = types.ExternalFunction("kinect_eval_dsyrk", types.void(*([_vp] * 10)))
+_dpotrf: Any = types.ExternalFunction("kinect_eval_dpotrf", types.void(*([_vp] * 5)))
+
+_U, _L, _N, _R = ord("U"), ord("L"), ord("N"), ord("R")
+
+
+@njit(cache=True)
+def _cholesky(A: Any) -> int:
+    """In place: ``A`` (n, n) symmetric becomes its lower factor ``L`` (``L L^T = A``, zeros
+    above the diagonal). Returns LAPACK's ``info`` (0, or the failing column: not positive
+    definite), or -1 when the factor is not finite (LAPACK passes NaN through: a NaN
+    anywhere in ``A``'s lower triangle reaches the diagonal of its row)."""
+    n = A.shape[0]
+    uplo = np.array([_U], np.uint8)  # column-major upper = row-major lower
+    nn = np.array([n], np.int32)
+    info = np.zeros(1, np.int32)
+    _dpotrf(uplo.ctypes, nn.ctypes, A.ctypes, nn.ctypes, info.ctypes)
+    for i in range(n):
+        for j in range(i + 1, n):
+            A[i, j] = 0.0
+    if info[0] != 0:
+        return int(info[0])
+    for i in range(n):
+        if not np.isfinite(A[i, i]):
+            return -1
+    return 0
+
+
+@njit(cache=True)
+def _solve_lower(C: Any, B: Any) -> None:
+    """In place ``B <- C^-1 B``: ``C`` (n, n) lower triangular, ``B`` (n, k)."""
+    n, k = B.shape
+    # column-major, B is B^T (k, n) and C is C^T (upper): solve X C^T = B^T for X = (C^-1 B)^T
+    side = np.array([_R], np.uint8)
+    uplo = np.array([_U], np.uint8)
+    tr = np.array([_N], np.uint8)
+    dg = np.array([_N], np.uint8)
+    kk = np.array([k], np.int32)
+    nn = np.array([n], np.int32)
+    alpha = np.ones(1)
+    _dtrsm(side.ctypes, uplo.ctypes, tr.ctypes, dg.ctypes, kk.ctypes, nn.ctypes,
+           alpha.ctypes, C.ctypes, nn.ctypes, B.ctypes, kk.ctypes)
+
+
+@njit(cache=True)
+def _gram(A: Any, out: Any) -> None:
+    """``out <- A^T A`` (full, exactly symmetric): ``A`` (m, n), ``out`` (n, n)."""
+    m, n = A.shape
+    # column-major, A is A^T (n, m): syrk "N" gives A^T A in the upper triangle (column-major),
+    # the lower one row-major; mirrored below
+    uplo = np.array([_U], np.uint8)
+    tr = np.array([_N], np.uint8)
+    nn = np.array([n], np.int32)
+    kk = np.array([m], np.int32)
+    alpha = np.ones(1)
+    beta = np.zeros(1)
+    _dsyrk(uplo.ctypes, tr.ctypes, nn.ctypes, kk.ctypes, alpha.ctypes, A.ctypes, nn.ctypes,
+           beta.ctypes, out.ctypes, nn.ctypes)
+    for i in range(n):
+        for j in range(i + 1, n):
+            out[i, j] = out[j, i]
+
+
+@njit(cache=True)
+def _quad_inverse(G: Any, u: Any) -> tuple[int, Any]:
+    """``u^T G^-1 u`` and ``G^-1 u`` for a symmetric positive definite ``G`` (overwritten by
+    its lower factor). Returns ``(info, v)``; ``info != 0``: not positive definite."""
+    nh = u.shape[0]
+    info = _cholesky(G)
+    v = u.copy()
+    if info != 0:
+        return info, v
+    for i in range(nh):  # forward: C t = u
+        s = v[i]
+        for j in range(i):
+            s -= G[i, j] * v[j]
+        v[i] = s / G[i, i]
+    for i in range(nh - 1, -1, -1):  # back: C^T v = t
+        s = v[i]
+        for j in range(i + 1, nh):
+            s -= G[j, i] * v[j]
+        v[i] = s / G[i, i]
+    return 0, v
+
+
+@njit(cache=True)
+def update_frame(x: Any, P: Any, H: Any, h: Any, zf: Any, wf: Any, zs: Any, ws: Any,
+                 factor: Any, Hw: Any) -> tuple[int, Any, Any, float, Any, Any]:
+    """One frame's measurement update in the whitened information form, with each sensor's
+    NIS: what :func:`kinect_eval.ekf.information_update` and
+    :func:`~kinect_eval.ekf.nis_whitened` compute, in one call.
+
+    Parameters
+    ----------
+    x, P : prior ``(n,)``, ``(n, n)`` (positive definite).
+    H : ``(m, n_h)`` Jacobian of the leading ``n_h <= n`` states; ``h`` ``(m,)`` at ``x``.
+    zf, wf : ``(m,)`` fused measurement (eq. 7, any finite value where ``wf = 0``) and its
+        information (eq. 9).
+    zs, ws : ``(S, m)`` each sensor's measurement and information (``S = 0``: no sensor NIS);
+        ``zs`` may hold anything (NaN too) where ``ws = 0``.
+    factor : ``(n, n)`` lower Cholesky factor of ``P`` when already computed (the gate's), or
+        a ``(0, 0)`` array; ``Hw`` then ``(m, n_h)`` ``H L`` (else any ``(m, n_h)`` buffer,
+        which receives it).
+
+    Returns
+    -------
+    status : 0; 1 when ``P`` is not positive definite (nothing else is computed: the caller
+        falls back to the Joseph form); 2 when a value is not finite (NaN or infinite in
+        ``P``, ``H``, or a measurement that has information), or the information matrix
+        ``I + Hw^T W Hw`` is not positive definite (only non-finite values get there).
+    x, P : posterior (new arrays).
+    nis : fused NIS over the rows with ``wf > 0``.
+    s_nis, s_rows : ``(S,)`` each sensor's NIS against the prior over its rows with
+        ``ws > 0`` (NaN without rows), and their number.
+    """
+    n = x.shape[0]
+    m, nh = H.shape
+    S = ws.shape[0]
+    s_nis = np.full(S, np.nan)
+    s_rows = np.zeros(S, np.int64)
+    if factor.shape[0] == n:
+        L = factor
+    else:
+        L = P.copy()
+        info = _cholesky(L)
+        if info != 0:
+            return 2 if info < 0 else 1, x, P, np.nan, s_nis, s_rows
+        Lh = np.ascontiguousarray(L[:nh, :nh])
+        np.dot(H, Lh, Hw)
+    # fused update: G = I + Hw^T W Hw, u = Hw^T W y
+    A = np.empty((m, nh))
+    u = np.zeros(nh)
+    yWy = 0.0
+    for i in range(m):
+        w = wf[i]
+        if w > 0.0:
+            y = zf[i] - h[i]
+            sw = np.sqrt(w)
+            yWy += w * y * y
+            wy = w * y
+            for j in range(nh):
+                A[i, j] = sw * Hw[i, j]
+                u[j] += wy * Hw[i, j]
+        else:
+            for j in range(nh):
+                A[i, j] = 0.0
+    G = np.empty((nh, nh))
+    _gram(A, G)
+    for j in range(nh):
+        G[j, j] += 1.0
+    Gs_last = G.copy() if S > 1 else G  # the last sensor's G is the remainder
+    C = G.copy()
+    info, v = _quad_inverse(C, u)
+    if info != 0:
+        return 2, x, P, np.nan, s_nis, s_rows
+    nis = yWy
+    for j in range(nh):
+        nis -= u[j] * v[j]
+    if not np.isfinite(nis):
+        return 2, x, P, np.nan, s_nis, s_rows
+    # P+ = Z^T Z, Z = C^-1 L^T (rows n_h: of L^T unchanged); x+ = x + L[:, :nh] v
+    Z = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            Z[i, j] = L[j, i]
+    _solve_lower(C, Z[:nh])
+    P_new = np.empty((n, n))
+    _gram(Z, P_new)
+    x_new = x.copy()
+    for i in range(n):
+        s = 0.0
+        for j in range(min(i + 1, nh)):
+            s += L[i, j] * v[j]
+        x_new[i] += s
+    # each sensor's NIS against the prior, by the same Woodbury identity
+    if S == 1:  # the sensor's rows and R are the fused ones: the update's own NIS
+        rows = 0
+        for i in range(m):
+            if ws[0, i] > 0.0:
+                rows += 1
+        s_rows[0] = rows
+        if rows > 0:
+            s_nis[0] = nis
+        return 0, x_new, P_new, nis, s_nis, s_rows
+    for s in range(S):
+        rows = 0
+        y_w_y = 0.0
+        us = np.zeros(nh)
+        for i in range(m):
+            w = ws[s, i]
+            if w > 0.0:
+                rows += 1
+                y = zs[s, i] - h[i]
+                y_w_y += w * y * y
+                for j in range(nh):
+                    us[j] += w * y * Hw[i, j]
+        s_rows[s] = rows
+        if s < S - 1:
+            for i in range(m):
+                sw = np.sqrt(ws[s, i]) if ws[s, i] > 0.0 else 0.0
+                for j in range(nh):
+                    A[i, j] = sw * Hw[i, j]
+            Gs = np.empty((nh, nh))
+            _gram(A, Gs)
+            for i in range(nh):  # the remainder loses this sensor's information
+                for j in range(nh):
+                    Gs_last[i, j] -= Gs[i, j]
+                Gs[i, i] += 1.0
+        else:
+            Gs = Gs_last
+        if rows == 0:
+            continue
+        info, vs = _quad_inverse(Gs, us)
+        if info != 0:
+            return 2, x, P, np.nan, s_nis, s_rows
+        q = y_w_y
+        for j in range(nh):
+            q -= us[j] * vs[j]
+        s_nis[s] = q
+    return 0, x_new, P_new, nis, s_nis, s_rows
+
+
+@njit(cache=True)
+def project_bounds(x: Any, P: Any, lower: Any, upper: Any) -> tuple[Any, Any]:
+    """:func:`kinect_eval.ekf.project_bounds` compiled (the same rule: the violated bounds as
+    equality constraints, the ``P``-weighted least change of the state, the covariance
+    conditioned on them, a final clip). Returns new arrays, or the inputs when no bound is
+    violated."""
+    k = lower.shape[0]
+    n = x.shape[0]
+    a = 0
+    for i in range(k):
+        if x[i] < lower[i] or x[i] > upper[i]:
+            a += 1
+    if a == 0:
+        return x, P
+    idx = np.empty(a, np.int64)
+    a = 0
+    for i in range(k):
+        if x[i] < lower[i] or x[i] > upper[i]:
+            idx[a] = i
+            a += 1
+    out = x.copy()
+    P_new = P
+    positive = True
+    for r in range(a):
+        if not P[idx[r], idx[r]] > 0.0:
+            positive = False
+    if positive:
+        C = np.empty((a, a))
+        for r in range(a):
+            for c in range(a):
+                C[r, c] = P[idx[r], idx[c]]
+        if _cholesky(C) == 0:
+            # V = C^-1 [P[A, :], x[A] - b] by forward substitution (a is small)
+            V = np.empty((a, n + 1))
+            for r in range(a):
+                i = idx[r]
+                for j in range(n):
+                    V[r, j] = P[i, j]
+                V[r, n] = x[i] - min(max(x[i], lower[i]), upper[i])
+            for r in range(a):
+                for c in range(r):
+                    f = C[r, c]
+                    for j in range(n + 1):
+                        V[r, j] -= f * V[c, j]
+                d = C[r, r]
+                for j in range(n + 1):
+                    V[r, j] /= d
+            for j in range(n):
+                s = 0.0
+                for r in range(a):
+                    s += V[r, n] * V[r, j]
+                out[j] -= s
+            P_new = P.copy()
+            for i in range(n):
+                for j in range(i + 1):
+                    s = 0.0
+                    for r in range(a):
+                        s += V[r, i] * V[r, j]
+                    P_new[i, j] -= s
+                    P_new[j, i] = P_new[i, j]
+            for r in range(a):  # exactly conditioned: no variance left along the bound
+                i = idx[r]
+                for j in range(n):
+                    P_new[i, j] = 0.0
+                    P_new[j, i] = 0.0
+    for i in range(k):
+        out[i] = min(max(out[i], lower[i]), upper[i])
+    return out, P_new
+
+
+@njit(cache=True)
+def point_jacobian(J: Any, q: Any, pmask: Any, col: Any, sign: Any, h: Any, H: Any) -> None:
+    """Joint centres and their state Jacobian from pinocchio's WORLD joint Jacobians, for a
+    model whose joint placements are identities (:class:`kinect_eval.kinematics.Kinematics`).
+
+    ``J`` ``(6, nv)`` (linear rows, then angular), ``q`` ``(nv,)``; ``pmask`` ``(npt, nv)``
+    1 where a prismatic joint supports the point; ``col``, ``sign`` ``(3 npt, n)``: state
+    ``s``'s column of point row ``r`` is ``sign * (J_lin - skew(p) J_ang)[a, col]``
+    (``sign`` 0 where the point does not depend on ``s``). Writes ``h`` ``(3 npt,)``
+    (``p_j = sum_i pmask[j, i] q_i J_lin[:, i]``) and ``H`` ``(3 npt, n)``.
+    """
+    npt, nv = pmask.shape
+    n = sign.shape[1]
+    for j in range(npt):
+        px = 0.0
+        py = 0.0
+        pz = 0.0
+        for i in range(nv):
+            f = pmask[j, i] * q[i]
+            if f != 0.0:
+                px += f * J[0, i]
+                py += f * J[1, i]
+                pz += f * J[2, i]
+        h[3 * j] = px
+        h[3 * j + 1] = py
+        h[3 * j + 2] = pz
+        for a in range(3):
+            r = 3 * j + a
+            for s in range(n):
+                sg = sign[r, s]
+                if sg == 0.0:
+                    H[r, s] = 0.0
+                    continue
+                c = col[r, s]
+                wx, wy, wz = J[3, c], J[4, c], J[5, c]
+                # (J_lin - skew(p) J_ang)[a]: -skew(p) = [[0, pz, -py], [-pz, 0, px], [py, -px, 0]]
+                if a == 0:
+                    val = J[0, c] + pz * wy - py * wz
+                elif a == 1:
+                    val = J[1, c] - pz * wx + px * wz
+                else:
+                    val = J[2, c] + py * wx - px * wy
+                H[r, s] = sg * val
+
+
+@njit(cache=True)
+def length_rows(h: Any, H: Any, first_a: Any, first_b: Any, out_h: Any, out_H: Any) -> None:
+    """:class:`kinect_eval.fusion.SegmentLengthRows`'s rows: ``out_h`` ``(3 (J + K),)`` and
+    ``out_H`` ``(3 (J + K), n)`` are ``h`` ``(3 J,)``, ``H`` ``(3 J, n)`` followed, per segment
+    ``k`` (first rows ``first_a[k]``, ``first_b[k]`` of its two points), by
+    ``[|p_b - p_a|, 0, 0]`` and the Jacobian row ``u^T (H_b - H_a)`` (then two zero rows)."""
+    m, n = H.shape
+    K = first_a.shape[0]
+    out_h[:m] = h
+    out_H[:m] = H
+    for k in range(K):
+        a = first_a[k]
+        b = first_b[k]
+        dx = h[b] - h[a]
+        dy = h[b + 1] - h[a + 1]
+        dz = h[b + 2] - h[a + 2]
+        L = np.sqrt(dx * dx + dy * dy + dz * dz)
+        r = m + 3 * k
+        out_h[r] = L
+        out_h[r + 1] = 0.0
+        out_h[r + 2] = 0.0
+        Lg = max(L, 1e-9)
+        ux, uy, uz = dx / Lg, dy / Lg, dz / Lg
+        for s in range(n):
+            out_H[r, s] = (ux * (H[b, s] - H[a, s]) + uy * (H[b + 1, s] - H[a + 1, s])
+                           + uz * (H[b + 2, s] - H[a + 2, s]))
+            out_H[r + 1, s] = 0.0
+            out_H[r + 2, s] = 0.0
+
+
+@njit(cache=True)
+def whiten(P: Any, H: Any) -> tuple[int, Any, Any]:
+    """``(info, L, Hw)``: the lower Cholesky factor of ``P`` ``(n, n)`` and ``Hw = H L``
+    (``H`` ``(m, n_h)`` of the leading states, so ``H P H^T = Hw Hw^T``); ``info != 0`` when
+    ``P`` is not positive definite."""
+    nh = H.shape[1]
+    L = P.copy()
+    info = _cholesky(L)
+    Hw = np.zeros((H.shape[0], nh))
+    if info == 0:
+        np.dot(H, np.ascontiguousarray(L[:nh, :nh]), Hw)
+    return info, L, Hw
