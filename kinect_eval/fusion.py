@@ -631,6 +631,10 @@ class SegmentLengthRows:
         """``(J, 3)`` joint centres of state ``x``."""
         return self._kin.positions(x)
 
+    def positions_batch(self, xs: np.ndarray) -> np.ndarray:
+        """``(N, J, 3)`` joint centres of the states ``xs`` ``(N, n)``."""
+        return self._kin.positions_batch(xs)
+
 
 def length_measurements(
     z_s: np.ndarray, info_s: np.ndarray, names: Sequence[str], segments: Sequence[str],
@@ -1117,9 +1121,7 @@ def make_result(
 
     X = np.tile(setup.x_fixed, (N, 1))
     X[:, setup.active] = xs[:, :na]
-    pos_w = np.empty((N, J, 3))
-    for k in range(N):
-        pos_w[k] = setup.kin.positions(xs[k, :na])
+    pos_w = setup.kin.positions_batch(xs[:, :na])
     Rw, ow = setup.frame_rotation, setup.frame_origin_m
     positions = pos_w @ Rw.T + ow
     lengths = {nm: X[:, model.index(nm)].copy() for nm in model.length_names}

@@ -27,7 +27,8 @@ import numpy as np
 from numba import njit, types
 from numba.extending import get_cython_function_address
 
-__all__ = ["length_rows", "point_jacobian", "project_bounds", "update_frame"]
+__all__ = ["length_rows", "point_jacobian", "point_positions", "project_bounds", "update_frame",
+           "whiten"]
 
 # BLAS / LAPACK from scipy's Cython bindings, as named external symbols: compiled code that
 # calls them by name can be cached (a ctypes function pointer cannot)
@@ -326,6 +327,27 @@ def project_bounds(x: Any, P: Any, lower: Any, upper: Any) -> tuple[Any, Any]:
     for i in range(k):
         out[i] = min(max(out[i], lower[i]), upper[i])
     return out, P_new
+
+
+@njit(cache=True)
+def point_positions(J: Any, q: Any, pmask: Any, out: Any) -> None:
+    """Joint centres ``out`` ``(npt, 3)``: ``p_j = sum_i pmask[j, i] q_i J_lin[:, i]``, from
+    pinocchio's WORLD joint Jacobians ``J`` ``(6, nv)`` (the positions part of
+    :func:`point_jacobian`)."""
+    npt, nv = pmask.shape
+    for j in range(npt):
+        px = 0.0
+        py = 0.0
+        pz = 0.0
+        for i in range(nv):
+            f = pmask[j, i] * q[i]
+            if f != 0.0:
+                px += f * J[0, i]
+                py += f * J[1, i]
+                pz += f * J[2, i]
+        out[j, 0] = px
+        out[j, 1] = py
+        out[j, 2] = pz
 
 
 @njit(cache=True)

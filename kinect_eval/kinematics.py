@@ -397,6 +397,20 @@ class Kinematics:
         oMi = self._data.oMi
         return np.array([oMi[i].translation for i in self._ids])
 
+    def positions_batch(self, xs: np.ndarray) -> np.ndarray:
+        """``(N, n_points, 3)`` joint-centre positions of the states ``xs`` ``(N, n)`` (new
+        array; one pinocchio call per state)."""
+        xs = np.asarray(xs, dtype=float)
+        if not self._fast_positions:
+            return np.stack([self.positions(x) for x in xs]) if len(xs) else np.zeros(
+                (0, self._pmask.shape[0], 3))
+        qs = xs @ self._M.T + self._q0
+        out = np.empty((len(xs), self._pmask.shape[0], 3))
+        for k in range(len(xs)):
+            J = pin.computeJointJacobians(self._pm, self._data, qs[k])
+            kernels.point_positions(J, qs[k], self._pmask, out[k])
+        return out
+
     def evaluate(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``h(x)`` ``(3*n_points,)`` and ``H = dh/dx`` ``(3*n_points, n)`` (work buffers)."""
         q = np.matmul(self._M, x, out=self._q)

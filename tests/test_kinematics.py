@@ -116,6 +116,23 @@ def test_jacobian_equals_finite_differences(model):
         np.testing.assert_allclose(H, kin.jacobian_local_world_aligned(x), atol=1e-12)
 
 
+def test_positions_batch_equals_pinocchio_forward_kinematics(model):
+    """The batched joint centres (compiled, from the joint Jacobians' prismatic axes) against
+    pinocchio's own forward kinematics (oMi translations)."""
+    import pinocchio as pin
+
+    rng = np.random.default_rng(11)
+    kin = model.kinematics()
+    xs = np.stack([_pose(model, rng) for _ in range(4)])
+    got = kin.positions_batch(xs)
+    assert got.shape == (4, len(model.point_names), 3)
+    data = kin._pm.createData()
+    for x, g in zip(xs, got, strict=True):
+        pin.forwardKinematics(kin._pm, data, kin.q_of(x))
+        want = np.array([data.oMi[i].translation for i in kin._ids])
+        np.testing.assert_allclose(g, want, atol=1e-12)
+
+
 def test_active_subset_evaluator(model):
     rng = np.random.default_rng(4)
     x = _pose(model, rng)
