@@ -593,7 +593,7 @@ def batch_filter(
 
     Hbuf: np.ndarray | None = None
     diag = slice(None, None, n + 1)
-    eye3 = np.eye(3)
+    joints = np.arange(J, dtype=np.int64)
     for k in range(N):
         if k > 0:
             u = schedule[k]
@@ -645,15 +645,13 @@ def batch_filter(
             changed = bool(before)
             if gate_threshold is not None:
                 # per sensor and joint: NIS of the 3-vector innovation vs chi2(3)
-                B = frame.joint_covariance()
+                B = np.ascontiguousarray(frame.joint_covariance())
                 inf_k = inf_s[:, ::3]  # (S, J)
                 present = inf_k > 0
-                nu = (frame.z - h).reshape(S, J, 3)
                 with np.errstate(divide="ignore"):
                     rv = np.where(present, 1.0 / np.where(present, inf_k, 1.0), 1.0)
-                Sm = B[None] + rv[:, :, None, None] * eye3
-                d2 = np.einsum("sja,sja->sj", nu,
-                               np.linalg.solve(Sm, nu[..., None])[..., 0])
+                d2 = kernels.joint_nis(
+                    frame.z.reshape(S, J, 3), rv, h.reshape(1, J, 3), B[None], joints, joints)
                 g = present & (d2 > gate_threshold)
                 frame.gated[...] = g
                 if g.any():

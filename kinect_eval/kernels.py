@@ -437,3 +437,185 @@ def whiten(P: Any, H: Any) -> tuple[int, Any, Any]:
     if info == 0:
         np.dot(H, np.ascontiguousarray(L[:nh, :nh]), Hw)
     return info, L, Hw
+
+
+@njit(cache=True)
+def _quad3(a00: float, a01: float, a02: float, a11: float, a12: float, a22: float,
+           b0: float, b1: float, b2: float) -> float:
+    """``b^T A^-1 b`` for a symmetric 3x3 ``A`` (adjugate over determinant; NaN when
+    singular)."""
+    c00 = a11 * a22 - a12 * a12
+    c01 = a02 * a12 - a01 * a22
+    c02 = a01 * a12 - a02 * a11
+    c11 = a00 * a22 - a02 * a02
+    c12 = a01 * a02 - a00 * a12
+    c22 = a00 * a11 - a01 * a01
+    det = a00 * c00 + a01 * c01 + a02 * c02
+    if det == 0.0:
+        return np.nan
+    q = (b0 * (c00 * b0 + c01 * b1 + c02 * b2) + b1 * (c01 * b0 + c11 * b1 + c12 * b2)
+         + b2 * (c02 * b0 + c12 * b1 + c22 * b2))
+    return q / det
+
+
+@njit(cache=True)
+def joint_nis(z: Any, r: Any, ref: Any, C: Any, src: Any, dst: Any) -> Any:
+    """``(S, K)`` ``nu^T (C[s, dst_k] + r[s, src_k] I)^-1 nu`` with
+    ``nu = z[s, src_k] - ref[s, dst_k]``: the swap detector's per-joint statistic
+    (:mod:`kinect_eval.swaps`) and the gate's (``src = dst``). ``z`` ``(S, J, 3)``, ``r``
+    ``(S, J)`` variances (a non-finite one counts as 1: its term is left out by the caller),
+    ``ref`` ``(S, J, 3)``, ``C`` ``(S, J, 3, 3)``, or ``(1, J, 3)`` and ``(1, J, 3, 3)``
+    shared by the sensors."""
+    S = z.shape[0]
+    K = src.shape[0]
+    out = np.empty((S, K))
+    for s in range(S):
+        sr = s if ref.shape[0] > 1 else 0
+        sc = s if C.shape[0] > 1 else 0
+        for k in range(K):
+            i = src[k]
+            j = dst[k]
+            rv = r[s, i]
+            if not np.isfinite(rv):
+                rv = 1.0
+            c = C[sc, j]
+            out[s, k] = _quad3(c[0, 0] + rv, c[0, 1], c[0, 2], c[1, 1] + rv, c[1, 2],
+                               c[2, 2] + rv, z[s, i, 0] - ref[sr, j, 0],
+                               z[s, i, 1] - ref[sr, j, 1], z[s, i, 2] - ref[sr, j, 2])
+    return out
+
+
+@njit(cache=True)
+def _inv3(a: Any, out: Any) -> None:
+    """``out <- a^-1`` for a 3x3 ``a`` (adjugate over determinant)."""
+    c00 = a[1, 1] * a[2, 2] - a[1, 2] * a[2, 1]
+    c01 = a[0, 2] * a[2, 1] - a[0, 1] * a[2, 2]
+    c02 = a[0, 1] * a[1, 2] - a[0, 2] * a[1, 1]
+    c10 = a[1, 2] * a[2, 0] - a[1, 0] * a[2, 2]
+    c11 = a[0, 0] * a[2, 2] - a[0, 2] * a[2, 0]
+    c12 = a[0, 2] * a[1, 0] - a[0, 0] * a[1, 2]
+    c20 = a[1, 0] * a[2, 1] - a[1, 1] * a[2, 0]
+    c21 = a[0, 1] * a[2, 0] - a[0, 0] * a[2, 1]
+    c22 = a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]
+    det = a[0, 0] * c00 + a[0, 1] * c10 + a[0, 2] * c20
+    out[0, 0] = c00 / det
+    out[0, 1] = c01 / det
+    out[0, 2] = c02 / det
+    out[1, 0] = c10 / det
+    out[1, 1] = c11 / det
+    out[1, 2] = c12 / det
+    out[2, 0] = c20 / det
+    out[2, 1] = c21 / det
+    out[2, 2] = c22 / det
+
+
+@njit(cache=True)
+def leave_one_out_reference(B: Any, h: Any, z: Any, iso: Any) -> tuple[Any, Any]:
+    """Per sensor ``s`` and joint ``j``, the prediction ``h_j`` (covariance ``B_j``) combined
+    with the *other* sensors' measurements ``z_oj`` (isotropic information ``iso_oj``):
+    ``C_sj = (B_j^-1 + sum_o iso_oj I)^-1``, ``m_sj = C_sj (B_j^-1 h_j + sum_o iso_oj z_oj)``
+    (:mod:`kinect_eval.swaps`, step 1; ``B_j`` regularised by ``1e-12 I``). ``B`` ``(J, 3,
+    3)``, ``h`` ``(J, 3)``, ``z`` ``(S, J, 3)``, ``iso`` ``(S, J)``; returns ``m`` ``(S, J,
+    3)`` and ``C`` ``(S, J, 3, 3)``."""
+    S, J, _ = z.shape
+    m = np.empty((S, J, 3))
+    C = np.empty((S, J, 3, 3))
+    Bi = np.empty((3, 3))
+    A = np.empty((3, 3))
+    Bh = np.empty(3)
+    for j in range(J):
+        for a in range(3):
+            for b in range(3):
+                A[a, b] = B[j, a, b] + (1e-12 if a == b else 0.0)
+        _inv3(A, Bi)
+        for a in range(3):
+            Bh[a] = Bi[a, 0] * h[j, 0] + Bi[a, 1] * h[j, 1] + Bi[a, 2] * h[j, 2]
+        tot = 0.0
+        totz0 = 0.0
+        totz1 = 0.0
+        totz2 = 0.0
+        for s in range(S):
+            w = iso[s, j]
+            tot += w
+            totz0 += w * z[s, j, 0]
+            totz1 += w * z[s, j, 1]
+            totz2 += w * z[s, j, 2]
+        for s in range(S):
+            w = iso[s, j]
+            lo = tot - w
+            for a in range(3):
+                for b in range(3):
+                    A[a, b] = Bi[a, b] + (lo if a == b else 0.0)
+            _inv3(A, C[s, j])
+            v0 = Bh[0] + totz0 - w * z[s, j, 0]
+            v1 = Bh[1] + totz1 - w * z[s, j, 1]
+            v2 = Bh[2] + totz2 - w * z[s, j, 2]
+            for a in range(3):
+                m[s, j, a] = C[s, j, a, 0] * v0 + C[s, j, a, 1] * v1 + C[s, j, a, 2] * v2
+    return m, C
+
+
+@njit(cache=True)
+def swap_sums(z: Any, r: Any, ref: Any, C: Any, src: Any, dst: Any, left: Any, right: Any,
+              chain_of_pair: Any, n_chains: int) -> tuple[Any, Any, Any]:
+    """The swap detector's ``d_straight``, ``d_swapped`` and number of joint pairs tested,
+    ``(S, n_chains)`` each (:func:`kinect_eval.swaps.swap_statistic` for every chain pair at
+    once): ``src``/``dst`` are the pairs' (L, L), (R, R), (R, L), (L, R) joints stacked
+    (:func:`joint_nis`), ``left``/``right`` ``(n,)`` the pairs' joints, ``chain_of_pair``
+    ``(n,)`` their chain; a pair counts where both its joints are present (finite ``r``)."""
+    S = z.shape[0]
+    n = left.shape[0]
+    d = joint_nis(z, r, ref, C, src, dst)
+    st = np.zeros((S, n_chains))
+    sw = np.zeros((S, n_chains))
+    npair = np.zeros((S, n_chains), np.int64)
+    for s in range(S):
+        for p in range(n):
+            if np.isfinite(r[s, left[p]]) and np.isfinite(r[s, right[p]]):
+                c = chain_of_pair[p]
+                st[s, c] += d[s, p] + d[s, n + p]
+                sw[s, c] += d[s, 2 * n + p] + d[s, 3 * n + p]
+                npair[s, c] += 1
+    return st, sw, npair
+
+
+@njit(cache=True)
+def swap_decide(st: Any, sw: Any, npair: Any, state: Any, on: float, off: float,
+                max_swapped: int) -> tuple[Any, Any, Any]:
+    """The swap detector's hysteresis and at-most rule (:mod:`kinect_eval.swaps`, step 3) on
+    :func:`swap_sums`'s output and the current ``state`` ``(S, n_chains)`` bool: returns the
+    new state, ``delta`` (NaN where not tested: fewer than two joint pairs) and the rising
+    edges. Where more than ``max_swapped`` cameras qualify for a chain, the ones with the
+    largest ``delta`` are kept (ties: the lower sensor index)."""
+    S, Cn = st.shape
+    new = np.zeros((S, Cn), np.bool_)
+    deltas = np.full((S, Cn), np.nan)
+    rising = np.zeros((S, Cn), np.bool_)
+    for c in range(Cn):
+        count = 0
+        for s in range(S):
+            delta = st[s, c] - sw[s, c]
+            tested = npair[s, c] >= 2
+            if tested:
+                deltas[s, c] = delta
+            if state[s, c]:
+                cand = tested and delta >= off
+            else:
+                cand = tested and delta > on
+            new[s, c] = cand
+            if cand:
+                count += 1
+        if count > max_swapped:
+            keep = np.zeros(S, np.bool_)
+            for _ in range(max_swapped):
+                best = -1
+                for s in range(S):
+                    if new[s, c] and not keep[s]:
+                        if best < 0 or st[s, c] - sw[s, c] > st[best, c] - sw[best, c]:
+                            best = s
+                keep[best] = True
+            for s in range(S):
+                new[s, c] = keep[s]
+        for s in range(S):
+            rising[s, c] = new[s, c] and not state[s, c]
+    return new, deltas, rising

@@ -45,6 +45,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from kinect_eval import kernels
 from kinect_eval.errors import FusionError
 
 __all__ = ["CHAIN_NAMES", "LIMB_CHAINS", "SWAP_RULES", "SwapDetector", "chain_indices",
@@ -100,21 +101,13 @@ def swap_statistic(
         (the leave-that-sensor-out reference of the module docstring).
     left, right : indices of the chain's left and right joints.
     """
-    ok = np.isfinite(r[:, left]) & np.isfinite(r[:, right])  # (S, K)
-    eye = np.eye(3)
-
-    def d2(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
-        rv = np.where(np.isfinite(r[:, src]), r[:, src], 1.0)
-        Sm = C[:, dst] + rv[..., None, None] * eye
-        nu = z[:, src] - ref[:, dst]
-        sol = np.linalg.solve(Sm, nu[..., None])[..., 0]
-        return np.asarray(np.einsum("ska,ska->sk", nu, sol))
-
-    straight = d2(left, left) + d2(right, right)
-    swapped = d2(right, left) + d2(left, right)
-    straight = np.where(ok, straight, 0.0).sum(axis=1)
-    swapped = np.where(ok, swapped, 0.0).sum(axis=1)
-    return straight, swapped, ok.sum(axis=1)
+    lf, rt = np.asarray(left, np.int64), np.asarray(right, np.int64)
+    f = np.ascontiguousarray
+    st, sw, npair = kernels.swap_sums(
+        f(z, dtype=float), f(r, dtype=float), f(ref, dtype=float), f(C, dtype=float),
+        np.concatenate([lf, rt, rt, lf]), np.concatenate([lf, rt, lf, rt]), lf, rt,
+        np.zeros(lf.size, np.int64), 1)
+    return st[:, 0], sw[:, 0], npair[:, 0]
 
 
 class SwapDetector:
@@ -171,8 +164,12 @@ class SwapDetector:
                                                                 strict=True)]
         lf, rt = self._left, self._right
         # d2(src, dst) of swap_statistic for (L, L), (R, R), (R, L), (L, R), stacked
-        self._src = np.concatenate([lf, rt, rt, lf])
-        self._dst = np.concatenate([lf, rt, lf, rt])
+        self._left64, self._right64 = lf.astype(np.int64), rt.astype(np.int64)
+        self._chain_of_pair = np.repeat(np.arange(len(lefts), dtype=np.int64),
+                                        [len(x) for x in lefts]) if lefts else np.zeros(
+                                            0, np.int64)
+        self._src = np.concatenate([lf, rt, rt, lf]).astype(np.int64)
+        self._dst = np.concatenate([lf, rt, lf, rt]).astype(np.int64)
 
     # ---------------------------------------------------------------- helpers
     def _apply(self, z: np.ndarray, info: np.ndarray, state: np.ndarray) -> None:
@@ -193,28 +190,13 @@ class SwapDetector:
         """:func:`swap_statistic` of every chain pair, as ``(S, n_chains)`` arrays (same
         arithmetic, one batched solve). ``ref`` and ``C`` may be per sensor
         (``(S, J, 3)``, ``(S, J, 3, 3)``) or shared (``(J, 3)``, ``(J, 3, 3)``)."""
-        src, dst = self._src, self._dst
-        rs = r[:, src]
-        rv = np.where(np.isfinite(rs), rs, 1.0)
-        Sm = C[..., dst, :, :] + rv[..., None, None] * np.eye(3)
-        nu = z[:, src] - ref[..., dst, :]
-        sol = np.linalg.solve(Sm, nu[..., None])[..., 0]
-        d = np.einsum("ska,ska->sk", nu, sol)
-        n = self._left.size
-        straight = d[:, :n] + d[:, n:2 * n]
-        swapped = d[:, 2 * n:3 * n] + d[:, 3 * n:]
-        ok = np.isfinite(r[:, self._left]) & np.isfinite(r[:, self._right])
-        straight = np.where(ok, straight, 0.0)
-        swapped = np.where(ok, swapped, 0.0)
-        st = np.zeros((z.shape[0], len(self.chains)))
-        sw = np.zeros_like(st)
-        npair = np.zeros(st.shape, dtype=np.int64)
-        for c, sl in enumerate(self._slices):
-            if sl.stop > sl.start:
-                st[:, c] = straight[:, sl].sum(axis=1)
-                sw[:, c] = swapped[:, sl].sum(axis=1)
-                npair[:, c] = ok[:, sl].sum(axis=1)
-        return st, sw, npair
+        if ref.ndim == 2:  # shared by the sensors
+            ref, C = ref[None], C[None]
+        f = np.ascontiguousarray
+        return kernels.swap_sums(
+            f(z, dtype=float), f(r, dtype=float), f(ref, dtype=float), f(C, dtype=float),
+            self._src, self._dst, self._left64, self._right64, self._chain_of_pair,
+            len(self.chains))
 
     def _decide(self, raw_z: np.ndarray, r: np.ndarray, ref: np.ndarray,
                 Cref: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -226,20 +208,8 @@ class SwapDetector:
             return (self.state.copy(), np.full((S, len(self.chains)), np.nan),
                     np.zeros((S, len(self.chains)), dtype=bool))
         d_st, d_sw, npair = self._statistics(raw_z, r, ref, Cref)
-        delta = d_st - d_sw
-        tested = npair >= 2
-        deltas = np.where(tested, delta, np.nan)
-        state = self.state
-        keep = state & tested & (delta >= self.off)
-        cand = keep | (tested & ~state & (delta > self.on))
-        for c in np.flatnonzero(cand.sum(axis=0) > self.max_swapped):
-            # a chain seen swapped by most cameras at once means the prediction is the
-            # mirrored one: keep only the cameras that disagree most with it
-            order = np.argsort(-np.where(cand[:, c], delta[:, c], -np.inf), kind="stable")
-            cand[:, c] = False
-            cand[order[: self.max_swapped], c] = True
-        rising = cand & ~state
-        return cand, deltas, rising
+        return kernels.swap_decide(
+            d_st, d_sw, npair, self.state, self.on, self.off, self.max_swapped)
 
     def before_update(self, frame: object) -> None:
         """Test every sensor's chain pairs against the prediction and the other sensors,
@@ -260,13 +230,10 @@ class SwapDetector:
             # pass 2: against the prediction and the other cameras, these corrected by pass 1
             cz, ci = raw_z.copy(), raw_info.copy()
             self._apply(cz, ci, state1)
-            iso = ci[:, :, 0]  # (S, J) isotropic information (0 = absent)
-            eye = np.eye(3)
-            Binv = np.linalg.inv(B + 1e-12 * eye)
-            loo_i = iso.sum(axis=0)[None] - iso  # (S, J)
-            loo_iz = (iso[..., None] * cz).sum(axis=0)[None] - iso[..., None] * cz
-            Cref = np.linalg.inv(Binv[None] + loo_i[..., None, None] * eye)  # (S, J, 3, 3)
-            ref = np.einsum("sjab,sjb->sja", Cref, (Binv @ h[..., None])[..., 0][None] + loo_iz)
+            iso = np.ascontiguousarray(ci[:, :, 0])  # (S, J) isotropic information (0 = absent)
+            ref, Cref = kernels.leave_one_out_reference(
+                np.ascontiguousarray(B, dtype=float), np.ascontiguousarray(h, dtype=float),
+                cz, iso)
             new, deltas, rising = self._decide(raw_z, r, ref, Cref)
         else:
             new = state1

@@ -69,6 +69,32 @@ def test_statistic_matches_a_direct_computation():
     assert st[1] - sw[1] < -100  # straight sensor
 
 
+def test_leave_one_out_reference_matches_a_direct_computation():
+    """The pass-2 reference (compiled) against the information-form combination written
+    here: the prediction with the other sensors' measurements."""
+    from kinect_eval import kernels
+
+    rng = np.random.default_rng(4)
+    S, J = 3, 5
+    A = rng.normal(0, 0.05, (J, 3, 3))
+    B = A @ A.transpose(0, 2, 1) + 1e-3 * np.eye(3)
+    h = rng.normal(size=(J, 3))
+    z = rng.normal(size=(S, J, 3))
+    iso = rng.uniform(10, 1000, (S, J))
+    iso[1, 2] = 0.0  # absent
+    m, C = kernels.leave_one_out_reference(B, h, z, iso)
+    for s in range(S):
+        for j in range(J):
+            others = [o for o in range(S) if o != s]
+            Bj = B[j] + 1e-12 * np.eye(3)  # the documented regularisation
+            info = np.linalg.inv(Bj) + sum(iso[o, j] for o in others) * np.eye(3)
+            want_C = np.linalg.inv(info)
+            want_m = want_C @ (np.linalg.solve(Bj, h[j])
+                               + sum(iso[o, j] * z[o, j] for o in others))
+            np.testing.assert_allclose(C[s, j], want_C, rtol=1e-8, atol=1e-14)
+            np.testing.assert_allclose(m[s, j], want_m, rtol=1e-8, atol=1e-12)
+
+
 class _Frame:
     """The part of kinect_eval.ekf.Frame the detector reads."""
 
