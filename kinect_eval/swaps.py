@@ -36,7 +36,9 @@ Every rising edge of a pair's state is one swap episode; :attr:`SwapDetector.epi
 them per camera and :attr:`SwapDetector.swapped` keeps the per-frame states.
 
 The detector is a hook of :func:`kinect_eval.ekf.batch_filter` (``before_update``); the
-statistic is vectorised over the sensors and joints (a few 3x3 solves per joint).
+statistic, the leave-one-out reference and the hysteresis are compiled
+(:mod:`kinect_eval.kernels`: ``swap_sums``, ``leave_one_out_reference``, ``swap_decide``; the
+3x3 systems solved in closed form).
 """
 
 from __future__ import annotations
@@ -154,7 +156,7 @@ class SwapDetector:
         self.delta = np.full((n_frames, n_sensors, C), np.nan)
         self.episodes = np.zeros(n_sensors, dtype=np.int64)
         self.max_swapped = max(1, (n_sensors - 1) // 2)
-        # all chains' pairs at once (one batched 3x3 solve per pass, _statistics)
+        # all chains' pairs at once (one compiled call per pass, _statistics)
         lefts = [lr[0] for lr in self.chains]
         rights = [lr[1] for lr in self.chains]
         self._left = np.concatenate(lefts) if lefts else np.zeros(0, np.intp)
