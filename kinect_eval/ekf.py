@@ -583,8 +583,6 @@ def batch_filter(
     if not joseph:
         zf_clean = np.where(info_fused > 0, z_fused, 0.0)
         rows_fused = np.count_nonzero(info_fused > 0, axis=1)
-        z_t = np.ascontiguousarray(np.swapaxes(z, 0, 1), dtype=np.float64)  # (N, S, m)
-        info_t = np.ascontiguousarray(np.swapaxes(info, 0, 1), dtype=np.float64)
         no_sensor = np.empty((0, m))
         hw_buf = np.empty((m, nh))
     if lower is not None and upper is not None:
@@ -671,7 +669,11 @@ def batch_filter(
                 zs_k, ws_k = (z_k, inf_used) if sensor_nis else (no_sensor, no_sensor)
                 zf_k = zk
             else:
-                zs_k, ws_k = (z_t[k], info_t[k]) if sensor_nis else (no_sensor, no_sensor)
+                # one frame's (S, m) copied contiguous here, not all frames' at once: a copy
+                # of the whole (N, S, m) pair is ~65 MB for 10 minutes of 3 cameras
+                zs_k, ws_k = ((np.ascontiguousarray(z_k, dtype=np.float64),
+                               np.ascontiguousarray(inf_used, dtype=np.float64))
+                              if sensor_nis else (no_sensor, no_sensor))
                 zf_k = zf_clean[k]
             fL, fHw = (_NO_FACTOR, hw_buf) if factor is None else factor
             status, x_i, P_i, nis_k, sn, sr = kernels.update_frame(
