@@ -16,7 +16,7 @@ the key ``scaling`` of ``--out`` (the other keys of an existing file are kept):
 
 ``peak_rss_mb`` is wait4's peak of the command, which also counts the C3D writer's forked
 children (with the pages they share with the run); ``run_peak_rss_mb`` is the run's own
-(run.json ``memory.peak_rss_mb``, RUSAGE_SELF).
+(run.json ``memory.peak_rss_mb``, VmHWM: its own pages since it started).
 
 ``cpu_s`` (user + system of the child) is given beside the wall time: on a busy machine it
 is the honest figure. ``wall_quadratic_share`` is the share of the longest run's wall time
@@ -47,16 +47,18 @@ REPETITION_S = 3.0
 
 def simulate(length_s: float, work: Path) -> Path:
     """A single squat trial of ``length_s`` seconds (cached: same inputs, same bytes)."""
-    from kinect_eval.simulate import simulate_session
-
     session = work / f"session_{length_s:g}s"
     stamp = session / ".bench-scaling"
     key = f"colombel2020 squat seed 0 {length_s:g} s\n"
     if stamp.is_file() and stamp.read_text() == key:
         return session
-    simulate_session(session, protocol="colombel2020", seed=0, tasks=["squat"],
-                     repetitions=int(math.ceil(length_s / REPETITION_S)) + 1,
-                     duration_s=length_s, force=True)
+    # in a child process: a process this one starts carries this one's resident size into
+    # its ru_maxrss (Linux counts the pre-exec copy), so the bench must not hold a simulation
+    subprocess.run(
+        [sys.executable, "-m", "kinect_eval.cli.main", "simulate", str(session),
+         "--protocol", "colombel2020", "--seed", "0", "--tasks", "squat",
+         "--repetitions", str(int(math.ceil(length_s / REPETITION_S)) + 1),
+         "--duration-s", f"{length_s:g}", "--force"], check=True, stdout=subprocess.DEVNULL)
     write_text(stamp, key)
     return session
 
@@ -90,8 +92,8 @@ def run_once(session: Path, out: Path) -> tuple[float, float, float]:
 
 def run_own_peak_mb(out: Path) -> float:
     """The run's own peak RSS (MB) as its run.json records it (``memory.peak_rss_mb``:
-    RUSAGE_SELF, without the C3D writer's forked children, which wait4's peak counts with
-    the pages they share with the run)."""
+    VmHWM, its own pages since it started, without the C3D writer's forked children, which
+    wait4's peak counts with the pages they share with the run)."""
     return float(json.loads((out / "run.json").read_text())["memory"]["peak_rss_mb"])
 
 
@@ -158,9 +160,9 @@ def main(argv: list[str] | None = None) -> int:
     rows: dict[str, dict[str, float]] = {}
     for length in lengths:
         session = simulate(length, work)
-        rec = recorded_s(session)
         out = work / f"out_{length:g}s"
         wall, rss, cpu = run_once(session, out)
+        rec = recorded_s(session)  # after the run: this process stays small while it runs
         own = run_own_peak_mb(out)
         rows[f"{length:g}"] = {"recorded_s": round(rec, 3), "wall_s": round(wall, 2),
                                "cpu_s": round(cpu, 2), "peak_rss_mb": round(rss, 1),

@@ -458,8 +458,10 @@ def _fusion_frames(session: Session, report: ValidationReport, placements: Seque
 
 #: memory model of a run (fitted by ``make bench-scaling``, see docs/run.md): a process
 #: needs MEMORY_BASE_MB plus MEMORY_MB_PER_RECORDED_S per second of its longest trial
-MEMORY_BASE_MB = 400.0
-MEMORY_MB_PER_RECORDED_S = 0.6  # measured 0.36-0.56, once 0.73 (make bench-scaling, 2026-12-22)
+#: (with the numba kernels: 392 MB + 0.375 MB/s measured, 2026-12-22, the kernels loaded from
+#: numba's cache; a first run compiles them, about 95 MB more)
+MEMORY_BASE_MB = 500.0
+MEMORY_MB_PER_RECORDED_S = 0.6  # measured 0.36-0.56 (make bench-scaling, 2026-12-22)
 
 
 def estimate_memory_mb(longest_trial_s: float, jobs: int) -> float:

@@ -125,6 +125,19 @@ def available_memory_mb() -> float | None:
 
 
 def own_peak_rss_mb() -> float:
-    """This process's peak resident memory so far (MB; ``getrusage(RUSAGE_SELF)``: its
-    children, the run's workers and the C3D writer's forks, are not counted)."""
+    """This process's peak resident memory so far (MB): its own pages only, since it started.
+
+    On Linux ``VmHWM`` of ``/proc/self/status`` (the high-water mark of this process's memory
+    map). Not ``getrusage(RUSAGE_SELF).ru_maxrss``: Linux carries into it the resident size
+    of the process *before* its ``exec``, a copy of the parent (a ``kinect-eval run`` started
+    by a process holding 800 MB reported 800 MB, measured). Elsewhere ``ru_maxrss``. Children
+    (the run's workers, the C3D writer's forks) are not counted either way.
+    """
+    try:
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    return float(line.split()[1]) / 1024.0  # kB
+    except OSError:  # pragma: no cover - no procfs
+        pass
     return float(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) / 1024.0  # kB on Linux

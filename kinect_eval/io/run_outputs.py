@@ -96,8 +96,8 @@ def write_run_outputs(result: RunResult, session: Session, stage: Path, timings:
         # the main process's own peak (with --jobs 1 the whole run but the C3D writer's
         # short-lived forks); a wait4 peak of the command also counts those children
         "memory": {"peak_rss_mb": round(own_peak_rss_mb(), 1),
-                   "scope": "this process (RUSAGE_SELF): worker processes and the C3D "
-                            "writer's child processes not counted"},
+                   "scope": "this process's own pages since it started (VmHWM): worker "
+                            "processes and the C3D writer's child processes not counted"},
         "summary": result.summary,
     }
     (stage / "run.json").write_text(json.dumps(jsonable(run), indent=2, sort_keys=True),

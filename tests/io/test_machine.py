@@ -33,3 +33,24 @@ def test_freed_large_arrays_leave_the_resident_memory() -> None:
     # the freed ones in its heap (measured here: 8 MB against 153 MB)
     assert _growth_mb("set") < 40
     assert _growth_mb("default") > 80
+
+
+CHILD_PEAK = """
+import resource
+from kinect_eval.io.machine import own_peak_rss_mb
+print(own_peak_rss_mb(), resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+"""
+
+
+def test_own_peak_is_not_the_parents_resident_size() -> None:
+    """A process started by a large one: Linux's ru_maxrss carries the parent's resident size
+    over the exec (the first value shows the setup catches that); own_peak_rss_mb must not."""
+    import numpy as np
+
+    held = np.ones(400 * 2**20 // 8)  # 400 MB resident in this process while the child runs
+    out = subprocess.run([sys.executable, "-c", CHILD_PEAK], capture_output=True, text=True,
+                         check=True)
+    del held
+    own, ru_maxrss = (float(v) for v in out.stdout.split())
+    assert ru_maxrss > 390  # the inherited figure (if Linux stops doing this, own still holds)
+    assert 5 < own < 200  # the child: an interpreter and numpy, nowhere near 400 MB
