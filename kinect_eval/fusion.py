@@ -612,9 +612,9 @@ class SegmentLengthRows:
         self._kin = kin
         J, K = int(n_points), len(pairs)
         self._J, self._K = J, K
-        self._ab = [(3 * int(a), 3 * int(b)) for a, b in pairs]  # first rows of a and b
-        self._first_a = np.array([a for a, _ in self._ab], dtype=np.int64)
-        self._first_b = np.array([b for _, b in self._ab], dtype=np.int64)
+        # the first rows of each segment's two points
+        self._first_a = np.array([3 * int(a) for a, _ in pairs], dtype=np.int64)
+        self._first_b = np.array([3 * int(b) for _, b in pairs], dtype=np.int64)
         self._h = np.zeros(3 * (J + K))
         self._H: np.ndarray | None = None
 

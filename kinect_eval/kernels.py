@@ -8,10 +8,10 @@ from pinocchio's joint Jacobians (:func:`point_jacobian`), the segment-length ro
 (:func:`length_rows`), the information-form update with each sensor's NIS
 (:func:`update_frame`) and the projection on the bounds (:func:`project_bounds`). They call
 the same BLAS / LAPACK as numpy and scipy (scipy's ``cython_blas`` / ``cython_lapack``; one
-thread under ``threadpoolctl``), and compute what :func:`kinect_eval.ekf.information_update`,
-:func:`~kinect_eval.ekf.nis_whitened` and :func:`~kinect_eval.ekf.project_bounds` compute
-(``tests/test_kernels.py`` checks them against the textbook Joseph-form update, a direct
-``S = H P H^T + R`` NIS and the projection's closed form).
+thread under ``threadpoolctl``). The update and the projection are those of
+:mod:`kinect_eval.ekf` (``information_update``, ``project_bounds``), and each sensor's NIS
+the one against the prior (``tests/test_kernels.py`` checks them against the textbook
+Joseph-form update, a direct ``S = H P H^T + R`` NIS and the projection's closed form).
 
 Arrays: float64, C-contiguous; matrices row-major. The LAPACK/BLAS routines are
 column-major: a row-major matrix is seen as its transpose, which the wrappers below account
@@ -101,6 +101,18 @@ def _gram(A: Any, out: Any) -> None:
 
 
 @njit(cache=True)
+def _whiten_into(P: Any, H: Any, Hw: Any) -> tuple[int, Any]:
+    """``(info, L)``: ``L`` the lower Cholesky factor of ``P`` (a new array; ``info`` of
+    :func:`_cholesky`) and, when ``info == 0``, ``Hw <- H L[:n_h, :n_h]``."""
+    nh = H.shape[1]
+    L = P.copy()
+    info = _cholesky(L)
+    if info == 0:
+        np.dot(H, np.ascontiguousarray(L[:nh, :nh]), Hw)
+    return info, L
+
+
+@njit(cache=True)
 def _quad_inverse(G: Any, u: Any) -> tuple[int, Any]:
     """``u^T G^-1 u`` and ``G^-1 u`` for a symmetric positive definite ``G`` (overwritten by
     its lower factor). Returns ``(info, v)``; ``info != 0``: not positive definite."""
@@ -126,8 +138,8 @@ def _quad_inverse(G: Any, u: Any) -> tuple[int, Any]:
 def update_frame(x: Any, P: Any, H: Any, h: Any, zf: Any, wf: Any, zs: Any, ws: Any,
                  factor: Any, Hw: Any) -> tuple[int, Any, Any, float, Any, Any]:
     """One frame's measurement update in the whitened information form, with each sensor's
-    NIS: what :func:`kinect_eval.ekf.information_update` and
-    :func:`~kinect_eval.ekf.nis_whitened` compute, in one call.
+    NIS against the same prior (the Woodbury identity of
+    :func:`kinect_eval.ekf.information_update`), in one call.
 
     Parameters
     ----------
@@ -160,12 +172,9 @@ def update_frame(x: Any, P: Any, H: Any, h: Any, zf: Any, wf: Any, zs: Any, ws: 
     if factor.shape[0] == n:
         L = factor
     else:
-        L = P.copy()
-        info = _cholesky(L)
+        info, L = _whiten_into(P, H, Hw)
         if info != 0:
             return 2 if info < 0 else 1, x, P, np.nan, s_nis, s_rows
-        Lh = np.ascontiguousarray(L[:nh, :nh])
-        np.dot(H, Lh, Hw)
     # fused update: G = I + Hw^T W Hw, u = Hw^T W y
     A = np.empty((m, nh))
     u = np.zeros(nh)
@@ -361,21 +370,13 @@ def point_jacobian(J: Any, q: Any, pmask: Any, col: Any, sign: Any, h: Any, H: A
     (``sign`` 0 where the point does not depend on ``s``). Writes ``h`` ``(3 npt,)``
     (``p_j = sum_i pmask[j, i] q_i J_lin[:, i]``) and ``H`` ``(3 npt, n)``.
     """
-    npt, nv = pmask.shape
+    npt = pmask.shape[0]
     n = sign.shape[1]
+    point_positions(J, q, pmask, h.reshape(npt, 3))
     for j in range(npt):
-        px = 0.0
-        py = 0.0
-        pz = 0.0
-        for i in range(nv):
-            f = pmask[j, i] * q[i]
-            if f != 0.0:
-                px += f * J[0, i]
-                py += f * J[1, i]
-                pz += f * J[2, i]
-        h[3 * j] = px
-        h[3 * j + 1] = py
-        h[3 * j + 2] = pz
+        px = h[3 * j]
+        py = h[3 * j + 1]
+        pz = h[3 * j + 2]
         for a in range(3):
             r = 3 * j + a
             for s in range(n):
@@ -430,12 +431,8 @@ def whiten(P: Any, H: Any) -> tuple[int, Any, Any]:
     """``(info, L, Hw)``: the lower Cholesky factor of ``P`` ``(n, n)`` and ``Hw = H L``
     (``H`` ``(m, n_h)`` of the leading states, so ``H P H^T = Hw Hw^T``); ``info != 0`` when
     ``P`` is not positive definite."""
-    nh = H.shape[1]
-    L = P.copy()
-    info = _cholesky(L)
-    Hw = np.zeros((H.shape[0], nh))
-    if info == 0:
-        np.dot(H, np.ascontiguousarray(L[:nh, :nh]), Hw)
+    Hw = np.zeros((H.shape[0], H.shape[1]))
+    info, L = _whiten_into(P, H, Hw)
     return info, L, Hw
 
 

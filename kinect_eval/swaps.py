@@ -89,6 +89,13 @@ def mirror_permutation(names: Sequence[str], pairs: Sequence[int] | None = None)
     return perm
 
 
+def _stacked_pairs(left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(src, dst)`` of :func:`kinect_eval.kernels.joint_nis` for the joint pairs' (L, L),
+    (R, R), (R, L) and (L, R) statistics, stacked in that order (:func:`kernels.swap_sums`)."""
+    return (np.concatenate([left, right, right, left]),
+            np.concatenate([left, right, left, right]))
+
+
 def swap_statistic(
     z: np.ndarray, r: np.ndarray, ref: np.ndarray, C: np.ndarray,
     left: np.ndarray, right: np.ndarray,
@@ -107,8 +114,7 @@ def swap_statistic(
     f = np.ascontiguousarray
     st, sw, npair = kernels.swap_sums(
         f(z, dtype=float), f(r, dtype=float), f(ref, dtype=float), f(C, dtype=float),
-        np.concatenate([lf, rt, rt, lf]), np.concatenate([lf, rt, lf, rt]), lf, rt,
-        np.zeros(lf.size, np.int64), 1)
+        *_stacked_pairs(lf, rt), lf, rt, np.zeros(lf.size, np.int64), 1)
     return st[:, 0], sw[:, 0], npair[:, 0]
 
 
@@ -159,19 +165,13 @@ class SwapDetector:
         # all chains' pairs at once (one compiled call per pass, _statistics)
         lefts = [lr[0] for lr in self.chains]
         rights = [lr[1] for lr in self.chains]
-        self._left = np.concatenate(lefts) if lefts else np.zeros(0, np.intp)
-        self._right = np.concatenate(rights) if rights else np.zeros(0, np.intp)
-        bounds = np.cumsum([0] + [len(lf) for lf in lefts])
-        self._slices = [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:],
-                                                                strict=True)]
-        lf, rt = self._left, self._right
-        # d2(src, dst) of swap_statistic for (L, L), (R, R), (R, L), (L, R), stacked
-        self._left64, self._right64 = lf.astype(np.int64), rt.astype(np.int64)
+        self._left = np.concatenate(lefts).astype(np.int64) if lefts else np.zeros(0, np.int64)
+        self._right = (np.concatenate(rights).astype(np.int64) if rights
+                       else np.zeros(0, np.int64))
         self._chain_of_pair = np.repeat(np.arange(len(lefts), dtype=np.int64),
                                         [len(x) for x in lefts]) if lefts else np.zeros(
                                             0, np.int64)
-        self._src = np.concatenate([lf, rt, rt, lf]).astype(np.int64)
-        self._dst = np.concatenate([lf, rt, lf, rt]).astype(np.int64)
+        self._src, self._dst = _stacked_pairs(self._left, self._right)
 
     # ---------------------------------------------------------------- helpers
     def _apply(self, z: np.ndarray, info: np.ndarray, state: np.ndarray) -> None:
@@ -197,7 +197,7 @@ class SwapDetector:
         f = np.ascontiguousarray
         return kernels.swap_sums(
             f(z, dtype=float), f(r, dtype=float), f(ref, dtype=float), f(C, dtype=float),
-            self._src, self._dst, self._left64, self._right64, self._chain_of_pair,
+            self._src, self._dst, self._left, self._right, self._chain_of_pair,
             len(self.chains))
 
     def _decide(self, raw_z: np.ndarray, r: np.ndarray, ref: np.ndarray,
