@@ -142,8 +142,10 @@ class FusionConfig:
     length_noise_scale: Mapping[str, float] = field(
         default_factory=lambda: dict(_LENGTH_NOISE_SCALE))
     #: window of the initial lengths (seconds from the first frame with data); None = the
-    #: ``init_window_s``
-    length_init_window_s: float | None = None
+    #: ``init_window_s``; ``inf`` (the shipped protocol's) = the whole trial: the held lengths
+    #: of ``length_noise_scale`` then start from every frame's camera lengths, not from one
+    #: pose's
+    length_init_window_s: float | None = math.inf
     #: segments (:data:`kinect_eval.joints.SEGMENTS`) whose per-frame length in each camera
     #: enters the update as a measurement of the model's distance between the two joint
     #: centres (:class:`SegmentLengthRows`; ``[fusion] length_measurements``); () = none
@@ -196,10 +198,11 @@ class FusionConfig:
             raise KinectEvalError("[fusion] length_init must be 'cameras' or 'fused', not "
                                   f"{self.length_init!r}")
         lw = self.length_init_window_s
-        if lw is not None and not (isinstance(lw, int | float) and math.isfinite(lw)
+        if lw is not None and not (isinstance(lw, int | float) and not math.isnan(lw)
                                    and lw > 0):
             raise KinectEvalError(
-                f"[fusion] length_init_window_s must be a positive number, got {lw!r}")
+                f"[fusion] length_init_window_s must be a positive number of seconds or inf "
+                f"(the whole trial), got {lw!r}")
         if not 0.0 < self.gate_probability < 1.0:
             raise KinectEvalError("[fusion] gate_probability must be in ]0, 1[")
         unknown = sorted(set(self.length_measurements) - set(SEGMENTS))

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import math
 import os
 import time
 from collections.abc import Iterator, Sequence
@@ -420,7 +421,8 @@ def _result(ctx: RunContext, session: Session, trials: list[TrialResult], config
     parameters = {
         "options": {**asdict(opts), "jobs": jobs, "variants": list(variants),
                     "max_offset_s": max_off},
-        "fusion": jsonable(asdict(config)),
+        "fusion": jsonable({k: ("inf" if isinstance(v, float) and math.isinf(v) else v)
+                            for k, v in asdict(config).items()}),
         "protocol": str(ctx.protocol.path),
         "world_registration": (
             "out of sample: each trial is scored in the world frame (and its fused "

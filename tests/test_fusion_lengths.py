@@ -66,13 +66,54 @@ def test_length_noise_scale_is_checked():
         initialise([], load_model(), "H", cfg)
 
 
+def _forearm_streams(first_m: float, later_m: float, switch_s: float, n: int = 180):
+    """Two noise-free cameras at 30 Hz whose forearms (both sides) are ``first_m`` long
+    before ``switch_s`` and ``later_m`` after, the rest of the body at the model's defaults."""
+    from kinect_eval.fusion import SensorStream
+
+    model = load_model()
+    kin = model.kinematics()
+    t = np.arange(n) / 30.0
+    base = kin.positions(model.default_x)
+    p = np.repeat(base[None], n, axis=0)
+    for side in ("_l", "_r"):
+        e, w = FUSED_JOINTS.index("elbow" + side), FUSED_JOINTS.index("wrist" + side)
+        u = (base[w] - base[e]) / np.linalg.norm(base[w] - base[e])
+        p[:, w] = base[e] + np.where(t < switch_s, first_m, later_m)[:, None] * u
+    J = len(FUSED_JOINTS)
+    return [SensorStream(f"k{s}", "kinect2", FUSED_JOINTS, t, p.copy(),
+                         np.full((n, J), 2, np.int8), np.full(n, 2.5), np.full(n, 0.3),
+                         np.ones(n)) for s in range(2)]
+
+
+def test_held_lengths_start_from_the_whole_trial():
+    """``length_init_window_s = inf`` (shipped): the initial, and so the held, lengths are the
+    median of the cameras' bone lengths over the whole trial; a finite window takes only its
+    frames (here the first second's 0.22 m forearm of a trial whose later 4 s say 0.27 m)."""
+    from kinect_eval.fusion import initialise
+
+    model = load_model()
+    i = model.length_slice.start + model.length_names.index("forearm")
+    streams = _forearm_streams(0.22, 0.27, 1.5, n=180)
+    assert FusionConfig().length_init_window_s == np.inf
+    whole = initialise(streams, model, "noH", FusionConfig())
+    first = initialise(streams, model, "noH", FusionConfig.from_mapping(
+        {"length_init_window_s": 1.0}))
+    assert whole.x_fixed[i] == pytest.approx(0.27, abs=1e-9)
+    assert first.x_fixed[i] == pytest.approx(0.22, abs=1e-9)
+    for bad in (0.0, -1.0, float("nan"), "trial"):
+        with pytest.raises(KinectEvalError, match="length_init_window_s"):
+            FusionConfig.from_mapping({"length_init_window_s": bad})
+
+
 def test_shipped_protocol_holds_the_limb_lengths():
     fusion = read_toml("protocols/colombel2020.toml")["fusion"]
     assert fusion["length_init"] == "cameras"
     assert set(fusion["length_noise_scale"]) == {"upper_arm", "forearm", "shank", "foot"}
     tuning = fusion["tuning"]
-    assert {"length_init", "length_noise_scale", "joint_sigma_scale"} <= set(
-        tuning["parameters"])
+    assert fusion["length_init_window_s"] == float("inf")
+    assert {"length_init", "length_noise_scale", "joint_sigma_scale",
+            "length_init_window_s"} <= set(tuning["parameters"])
     assert {0, 100, 101, 102} <= set(tuning["seeds"])
 
 

@@ -2,8 +2,11 @@
 
 :func:`toml_value` writes a scalar, list or inline table; :func:`toml_key` a bare or quoted
 key; :func:`dumps_toml` a whole document (``[table]`` sections, ``[[array]]`` tables).
-Strings are written as JSON strings, which are valid TOML basic strings. A value TOML cannot
-hold (inf, NaN, an object) raises :class:`~kinect_eval.errors.ManifestError` naming where.
+Strings are written as JSON strings, which are valid TOML basic strings; an infinite float as
+TOML's ``inf`` / ``-inf`` (a window "to the end of the trial", ``[fusion]
+length_init_window_s``). NaN (always a missing value that should not reach a document) and
+values TOML cannot hold (an object) raise :class:`~kinect_eval.errors.ManifestError` naming
+where.
 Pure: returns text; :func:`kinect_eval.io.atomic.write_text` writes it.
 """
 
@@ -29,15 +32,17 @@ def toml_key(k: str) -> str:
 
 
 def toml_value(v: Any, where: str = "value") -> str:
-    """A TOML value: booleans, integers, finite floats, strings and paths (POSIX), lists and
-    (inline) tables of them."""
+    """A TOML value: booleans, integers, floats (not NaN), strings and paths (POSIX), lists
+    and (inline) tables of them."""
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, int):
         return str(v)
     if isinstance(v, float):
-        if not math.isfinite(v):
+        if math.isnan(v):
             raise ManifestError(f"{where}: cannot write a non-finite number ({v})")
+        if math.isinf(v):
+            return "inf" if v > 0 else "-inf"
         return repr(v)
     if isinstance(v, str | PurePosixPath | Path):
         text = v.as_posix() if isinstance(v, PurePosixPath | Path) else v

@@ -409,4 +409,7 @@ def test_one_toml_writer_round_trips_documents_and_refuses_what_toml_cannot_hold
            "items": [{"id": "k2", "w": 0.5}, {"id": "az", "w": 1.0}]}
     assert tomllib.loads(dumps_toml(doc)) == doc
     with pytest.raises(ManifestError, match="table.bad"):
-        dumps_toml({"table": {"bad": math.inf}})
+        dumps_toml({"table": {"bad": math.nan}})
+    # TOML's own inf (a window to the end of the trial), read back by tomllib
+    assert tomllib.loads(dumps_toml({"t": {"w": math.inf, "v": -math.inf}})) == {
+        "t": {"w": math.inf, "v": -math.inf}}
