@@ -64,13 +64,11 @@ def _cholesky(A: Any) -> int:
         s = A[j, j]
         for k in range(j):
             s -= A[j, k] * A[j, k]
-        if np.isnan(s):
+        if not np.isfinite(s):  # NaN, or an infinity in this row of A or of L
             return -1
         if not s > 0.0:
             return j + 1
         d = np.sqrt(s)
-        if not np.isfinite(d):
-            return -1
         A[j, j] = d
         inv = 1.0 / d
         for i in range(j + 1, n):

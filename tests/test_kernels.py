@@ -84,3 +84,31 @@ def test_batch_filter_falls_back_to_joseph_on_a_semidefinite_prior():
     np.testing.assert_allclose(out.x, ref.x, atol=1e-10)
     np.testing.assert_allclose(out.nis, ref.nis, rtol=1e-8)
     np.testing.assert_allclose(out.x[:, 0], 0.5, atol=1e-12)
+
+
+def test_cholesky_matches_numpy_and_reports_failures():
+    """The kernels' own Cholesky factor (dot-product order, reassociated sums) against
+    numpy's LAPACK one on SPD matrices of the filter's sizes, and its codes: the failing
+    column + 1 for a matrix that is not positive definite (where numpy raises), -1 for NaN or
+    an infinity anywhere in the lower triangle."""
+    rng = np.random.default_rng(7)
+    for n in (1, 3, 45, 60):
+        M = rng.normal(size=(n, 2 * n))
+        A = M @ M.T / n + 1e-3 * np.eye(n)
+        L = A.copy()
+        assert kernels._cholesky(L) == 0
+        ref = np.linalg.cholesky(A)
+        assert np.abs(L - ref).max() <= 1e-12 * np.abs(ref).max()
+        assert np.all(np.triu(L, 1) == 0.0)
+    M = rng.normal(size=(8, 16))
+    A = M @ M.T
+    B = A.copy()
+    B[5, 5] = -1.0  # leading 5 x 5 block still positive definite
+    with pytest.raises(np.linalg.LinAlgError):
+        np.linalg.cholesky(B)
+    assert kernels._cholesky(B.copy()) == 6
+    for i, j, v in ((2, 2, np.nan), (6, 1, np.nan), (3, 3, np.inf), (7, 2, np.inf),
+                    (7, 2, -np.inf)):
+        B = A.copy()
+        B[i, j] = B[j, i] = v
+        assert kernels._cholesky(B) == -1, (i, j, v)
