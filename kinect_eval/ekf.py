@@ -169,7 +169,7 @@ def information_update(
         NIS = y^T (H P H^T + R)^-1 y = y^T W y - u^T G^-1 u        (Woodbury)
 
     so the only systems are ``(n_h, n_h)`` and a row with ``w = 0`` simply does not count: no
-    row selection. ``P+ = Z^T Z`` with ``Z = C^-1 L^T`` (``C C^T = G``) is symmetric positive
+    row selection. ``P+ = Y Y^T`` with ``Y = L C^-T`` (``C C^T = G``) is symmetric positive
     semi-definite by construction, like the Joseph form. Computed by the compiled
     :func:`kinect_eval.kernels.update_frame` (which :func:`batch_filter` calls with each
     sensor's NIS too).

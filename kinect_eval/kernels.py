@@ -79,25 +79,25 @@ def _cholesky(A: Any) -> int:
     for i in range(n):
         for j in range(i + 1, n):
             A[i, j] = 0.0
-    for i in range(n):
-        if not np.isfinite(A[i, i]):
-            return -1
     return 0
 
 
 @njit(cache=True)
-def _gram(A: Any, out: Any) -> None:
-    """``out <- A^T A`` (full, exactly symmetric): ``A`` (m, n), ``out`` (n, n)."""
-    m, n = A.shape
-    # column-major, A is A^T (n, m): syrk "N" gives A^T A in the upper triangle (column-major),
-    # the lower one row-major; mirrored below
+def _gram(A: Any, out: Any, outer: bool) -> None:
+    """``out <- A^T A`` (``outer`` False: ``A`` (m, n), ``out`` (n, n)) or ``A A^T``
+    (``outer``: ``out`` (m, m)), full and exactly symmetric: one BLAS ``dsyrk``."""
+    r, c = A.shape
+    # column-major, A is A^T (c, r) with leading dimension c: syrk "N" gives A^T A, "T"
+    # gives A A^T, in the upper triangle (column-major), the lower one row-major; mirrored
+    n, k = (r, c) if outer else (c, r)
     uplo = np.array([_U], np.uint8)
-    tr = np.array([_N], np.uint8)
+    tr = np.array([ord("T") if outer else _N], np.uint8)
     nn = np.array([n], np.int32)
-    kk = np.array([m], np.int32)
+    kk = np.array([k], np.int32)
+    lda = np.array([c], np.int32)
     alpha = np.ones(1)
     beta = np.zeros(1)
-    _dsyrk(uplo.ctypes, tr.ctypes, nn.ctypes, kk.ctypes, alpha.ctypes, A.ctypes, nn.ctypes,
+    _dsyrk(uplo.ctypes, tr.ctypes, nn.ctypes, kk.ctypes, alpha.ctypes, A.ctypes, lda.ctypes,
            beta.ctypes, out.ctypes, nn.ctypes)
     for i in range(n):
         for j in range(i + 1, n):
@@ -139,24 +139,6 @@ def _times_inverse_upper(C: Any, Y: Any, k: int) -> None:
     alpha = np.ones(1)
     _dtrsm(side.ctypes, uplo.ctypes, tr.ctypes, dg.ctypes, kk.ctypes, nn.ctypes,
            alpha.ctypes, C.ctypes, kk.ctypes, Y.ctypes, ldb.ctypes)
-
-
-@njit(cache=True)
-def _outer_gram(Y: Any, out: Any) -> None:
-    """``out <- Y Y^T`` (full, exactly symmetric): ``Y`` (n, k), ``out`` (n, n)."""
-    n, k = Y.shape
-    # column-major, Y is Y^T (k, n): syrk "T" gives (Y^T)^T Y^T = Y Y^T
-    uplo = np.array([_U], np.uint8)
-    tr = np.array([ord("T")], np.uint8)
-    nn = np.array([n], np.int32)
-    kk = np.array([k], np.int32)
-    alpha = np.ones(1)
-    beta = np.zeros(1)
-    _dsyrk(uplo.ctypes, tr.ctypes, nn.ctypes, kk.ctypes, alpha.ctypes, Y.ctypes, kk.ctypes,
-           beta.ctypes, out.ctypes, nn.ctypes)
-    for i in range(n):
-        for j in range(i + 1, n):
-            out[i, j] = out[j, i]
 
 
 @njit(cache=True)
@@ -251,7 +233,7 @@ def update_frame(x: Any, P: Any, H: Any, h: Any, zf: Any, wf: Any, zs: Any, ws: 
             for j in range(nh):
                 A[i, j] = 0.0
     G = np.empty((nh, nh))
-    _gram(A, G)
+    _gram(A, G, False)
     for j in range(nh):
         G[j, j] += 1.0
     Gs_last = G.copy() if S > 1 else G  # the last sensor's G is the remainder
@@ -269,7 +251,7 @@ def update_frame(x: Any, P: Any, H: Any, h: Any, zf: Any, wf: Any, zs: Any, ws: 
     Y = L.copy()
     _times_inverse_upper(C, Y, nh)
     P_new = np.empty((n, n))
-    _outer_gram(Y, P_new)
+    _gram(Y, P_new, True)
     x_new = x.copy()
     for i in range(n):
         s = 0.0
@@ -305,7 +287,7 @@ def update_frame(x: Any, P: Any, H: Any, h: Any, zf: Any, wf: Any, zs: Any, ws: 
                 for j in range(nh):
                     A[i, j] = sw * Hw[i, j]
             Gs = np.empty((nh, nh))
-            _gram(A, Gs)
+            _gram(A, Gs, False)
             for i in range(nh):  # the remainder loses this sensor's information
                 for j in range(nh):
                     Gs_last[i, j] -= Gs[i, j]

@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import math
 import os
 import time
 from collections.abc import Iterator, Sequence
@@ -421,8 +420,7 @@ def _result(ctx: RunContext, session: Session, trials: list[TrialResult], config
     parameters = {
         "options": {**asdict(opts), "jobs": jobs, "variants": list(variants),
                     "max_offset_s": max_off},
-        "fusion": jsonable({k: ("inf" if isinstance(v, float) and math.isinf(v) else v)
-                            for k, v in asdict(config).items()}),
+        "fusion": jsonable(asdict(config)),
         "protocol": str(ctx.protocol.path),
         "world_registration": (
             "out of sample: each trial is scored in the world frame (and its fused "

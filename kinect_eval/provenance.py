@@ -3,7 +3,8 @@
 :func:`versions` (the project and its numeric libraries), :func:`sha256_file` and
 :func:`input_files` (every file the run read), :func:`timings_block` (``timings_s``),
 :func:`run_summary` and :func:`clock_summary` (``summary``), :func:`jsonable` (numpy and paths
-to JSON types, NaN to null). Reading a file to hash it is the only file access here.
+to JSON types, NaN to null, an infinity to the string "inf" / "-inf"). Reading a file to
+hash it is the only file access here.
 """
 
 from __future__ import annotations
@@ -62,7 +63,12 @@ def jsonable(obj: Any) -> Any:
     if isinstance(obj, np.ndarray):
         return jsonable(obj.tolist())
     if isinstance(obj, (np.floating, float)):
-        return None if not math.isfinite(float(obj)) else float(obj)
+        f = float(obj)
+        if math.isnan(f):
+            return None
+        if math.isinf(f):  # JSON has no infinity; a window "to the end" is a real value
+            return "inf" if f > 0 else "-inf"
+        return f
     if isinstance(obj, (np.integer,)):
         return int(obj)
     if isinstance(obj, Path):

@@ -548,12 +548,11 @@ def fuse_group(ctx: RunContext, trial_id: str, reference: JointCentres, fi: Fusi
     shared = (time.perf_counter() - t) / len(results)  # the filter's time, split evenly
     assert len(results) == len(variants)
     out = []
-    results.reverse()
     for variant in variants:
         # popped: each result (all frames' states, positions, gates) is freed once scored,
         # not held until the last variant of the job is (issue 15's memory bound)
         fe, timings = _evaluate_fused(ctx, trial_id, reference, fi, str(variant),
-                                      results.pop())
+                                      results.pop(0))
         timings[f"fusion_{variant}"] = timings.get(f"fusion_{variant}", 0.0) + shared
         out.append((fe, timings))
     return out
