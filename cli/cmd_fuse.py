@@ -88,7 +88,7 @@ def command(recordings: tuple[Path, ...], out: Path, fmt: str | None, y_up: bool
         raise click.BadParameter("must be > 0", param_hint="--max-residual-mm")
     cals = [read_calibration_json(c) for c in calibrations]
     cfg = load_protocol(protocol).fusion
-    model = load_model(model_name)
+    model = load_model(model_name, side_lengths=cfg.side_lengths)
     recs = [load_skeleton(p) for p in recordings]
     streams = [make_stream(recs[0], sensor_id=f"s0_{recordings[0].stem}")]
     for i, (p, rec) in enumerate(zip(recordings[1:], recs[1:], strict=True), start=1):

@@ -47,7 +47,7 @@ from kinect_eval.timealign import match_frames
 __all__ = [
     "DEFAULT_VARIANTS", "FUSED_JOINTS", "FusionConfig", "FusionResult", "SegmentLengthRows",
     "SensorStream", "Variant", "forward_key", "fuse", "fuse_variants", "length_measurements",
-    "load_model", "make_stream", "parse_variant", "swap_companions",
+    "length_noise_scales", "load_model", "make_stream", "parse_variant", "swap_companions",
 ]
 
 #: The 18 joint centres of the human model, in the order of ``h(x)``.
@@ -146,6 +146,11 @@ class FusionConfig:
     #: of ``length_noise_scale`` then start from every frame's camera lengths, not from one
     #: pose's
     length_init_window_s: float | None = math.inf
+    #: symmetric model lengths estimated per side (``[fusion] side_lengths``): each is two
+    #: lengths, ``<name>_r`` and ``<name>_l``, in a model loaded with
+    #: ``load_model(side_lengths=...)``; () = the paper's one length per left/right pair.
+    #: ``length_noise_scale`` may name either side or the pair (both sides)
+    side_lengths: tuple[str, ...] = ()
     #: segments (:data:`kinect_eval.joints.SEGMENTS`) whose per-frame length in each camera
     #: enters the update as a measurement of the model's distance between the two joint
     #: centres (:class:`SegmentLengthRows`; ``[fusion] length_measurements``); () = none
@@ -212,6 +217,8 @@ class FusionConfig:
                 f"(known: {', '.join(SEGMENTS)})")
         if len(set(self.length_measurements)) != len(self.length_measurements):
             raise KinectEvalError("[fusion] length_measurements: a segment is listed twice")
+        if len(set(self.side_lengths)) != len(self.side_lengths):
+            raise KinectEvalError("[fusion] side_lengths: a length is listed twice")
 
     @classmethod
     def from_mapping(cls, d: Mapping[str, Any] | None) -> FusionConfig:
@@ -265,11 +272,12 @@ class FusionConfig:
                 if not isinstance(value, Mapping):
                     raise KinectEvalError("[fusion.length_noise_scale] must be a table")
                 kw[key] = {str(j): v for j, v in value.items()}
-            elif key == "length_measurements":
+            elif key in ("length_measurements", "side_lengths"):
+                what = "segment" if key == "length_measurements" else "model length"
                 if isinstance(value, str) or not isinstance(value, Sequence) or not all(
                         isinstance(v, str) for v in value):
                     raise KinectEvalError(
-                        f"[fusion] {key} must be a list of segment names, got {value!r}")
+                        f"[fusion] {key} must be a list of {what} names, got {value!r}")
                 kw[key] = tuple(value)
             elif key == "length_init":
                 if not isinstance(value, str):
@@ -553,6 +561,12 @@ def _working_frame(pos: np.ndarray, names: Sequence[str]) -> tuple[np.ndarray, n
     return np.stack([x, y, z], axis=1), origin
 
 
+#: the model's two-point limb lengths and their joints (without the side suffix)
+_LIMBS: dict[str, tuple[str, str]] = {
+    "upper_arm": ("shoulder", "elbow"), "forearm": ("elbow", "wrist"),
+    "thigh": ("hip", "knee"), "shank": ("knee", "ankle"), "foot": ("ankle", "foot")}
+
+
 def _length_series(pos: np.ndarray, names: Sequence[str]) -> dict[str, np.ndarray]:
     """Per frame of ``pos`` ``(W, J, 3)``, the bone lengths :func:`initial_lengths` takes the
     median of (NaN where a joint is missing)."""
@@ -568,7 +582,9 @@ def _length_series(pos: np.ndarray, names: Sequence[str]) -> dict[str, np.ndarra
         return np.asarray(np.nanmean(np.stack([dist(a + "_l", b + "_l"),
                                                dist(a + "_r", b + "_r")]), axis=0))
 
-    def offset(base: str, up_from: str, up_to: str, side_joint: str) -> tuple[np.ndarray, ...]:
+    def offset(base: str, up_from: str, up_to: str,
+               side_joint: str) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """Lateral and vertical parts of base -> side joint, left then right."""
         u = _unit(P(up_to) - P(up_from))
         lat, drop = [], []
         for s in ("_l", "_r"):
@@ -576,21 +592,30 @@ def _length_series(pos: np.ndarray, names: Sequence[str]) -> dict[str, np.ndarra
             v = np.sum(d * u, axis=1)
             drop.append(-v)
             lat.append(np.linalg.norm(d - v[:, None] * u, axis=1))
-        return np.nanmean(np.stack(lat), axis=0), np.nanmean(np.stack(drop), axis=0)
+        return lat, drop
 
     with np.errstate(invalid="ignore"), _quiet():
         sh_w, sh_d = offset("neck", "spine_mid", "neck", "shoulder")
         pv_w, pv_d = offset("spine_base", "spine_base", "spine_mid", "hip")
-        return {
+        out = {
             "lower_trunk": dist("spine_base", "spine_mid"),
             "upper_trunk": dist("spine_mid", "neck"),
             "head": dist("neck", "head"),
-            "shoulder_half_width": sh_w, "shoulder_drop": sh_d,
-            "upper_arm": both("shoulder", "elbow"), "forearm": both("elbow", "wrist"),
-            "pelvis_half_width": pv_w, "hip_drop": pv_d,
-            "thigh": both("hip", "knee"), "shank": both("knee", "ankle"),
-            "foot": both("ankle", "foot"),
+            "shoulder_half_width": np.nanmean(np.stack(sh_w), axis=0),
+            "shoulder_drop": np.nanmean(np.stack(sh_d), axis=0),
+            "pelvis_half_width": np.nanmean(np.stack(pv_w), axis=0),
+            "hip_drop": np.nanmean(np.stack(pv_d), axis=0),
         }
+        for k, (a, b) in _LIMBS.items():
+            out[k] = both(a, b)
+            # and per side, for a model with [fusion] side_lengths
+            for s in ("_l", "_r"):
+                out[k + s] = dist(a + s, b + s)
+        # (index 0 = left, 1 = right)
+        for i, s in enumerate(("_l", "_r")):
+            out["shoulder_half_width" + s], out["shoulder_drop" + s] = sh_w[i], sh_d[i]
+            out["pelvis_half_width" + s], out["hip_drop" + s] = pv_w[i], pv_d[i]
+        return out
 
 
 class SegmentLengthRows:
@@ -708,8 +733,10 @@ def initial_lengths(pos: np.ndarray | Sequence[np.ndarray], names: Sequence[str]
     """``(n_lengths,)`` median bone lengths over frames ``pos`` ``(W, J, 3)``.
 
     The shipped model's lengths are measured as their segments say (a lateral and a vertical
-    part for the shoulder and hip offsets, both sides averaged); a length this function does
-    not know, or one never seen, takes the model default. Clamped into the model's limits.
+    part for the shoulder and hip offsets, both sides averaged; a per-side length of
+    ``[fusion] side_lengths``, ``<name>_r`` / ``<name>_l``, from its side only); a length
+    this function does not know, or one never seen, takes the model default. Clamped into
+    the model's limits.
     ``pos`` may be a sequence of such arrays (one per camera, NaN where a camera has no
     measurement): the median is then over every camera's own bone lengths, pooled.
     """
@@ -863,6 +890,32 @@ def _check_inputs(
     return streams, t
 
 
+def length_noise_scales(cfg: FusionConfig, model: HumanModel) -> dict[str, float]:
+    """``[fusion.length_noise_scale]`` per length of ``model``, after checking that the model
+    has the per-side lengths ``cfg.side_lengths`` asks for (a pair's name applies to both of
+    its sides; a side's own entry wins)."""
+    names = set(model.length_names)
+    missing = [n for n in cfg.side_lengths if not {n + "_r", n + "_l"} <= names]
+    if missing:
+        raise KinectEvalError(
+            f"[fusion] side_lengths: the model has no per-side lengths for "
+            f"{', '.join(missing)} (its lengths: {', '.join(model.length_names)}); load it "
+            f"with load_model(side_lengths=config.side_lengths)")
+    pairs = {n[:-2] for n in names if n[-2:] in ("_r", "_l") and n[:-2] in cfg.side_lengths}
+    unknown = sorted(set(cfg.length_noise_scale) - names - pairs)
+    if unknown:
+        known = ", ".join([*model.length_names, *sorted(pairs)])
+        raise KinectEvalError(f"[fusion.length_noise_scale]: unknown length(s) "
+                              f"{', '.join(unknown)} (known: {known})")
+    out: dict[str, float] = {}
+    for n in model.length_names:
+        stem = n[:-2] if n[:-2] in pairs else None
+        v = cfg.length_noise_scale.get(n, cfg.length_noise_scale.get(stem or n))
+        if v is not None:
+            out[n] = float(v)
+    return out
+
+
 def initialise(
     streams: Sequence[SensorStream],
     model: HumanModel,
@@ -875,10 +928,7 @@ def initialise(
     :func:`fuse`)."""
     cfg = config or FusionConfig()
     var = parse_variant(variant)
-    unknown = sorted(set(cfg.length_noise_scale) - set(model.length_names))
-    if unknown:
-        raise KinectEvalError(f"[fusion.length_noise_scale]: unknown length(s) "
-                              f"{', '.join(unknown)} (known: {', '.join(model.length_names)})")
+    noise_scale = length_noise_scales(cfg, model)
     streams, t = _check_inputs(streams, time_s)
     names = model.point_names
     N, J, S = t.size, len(names), len(streams)
@@ -935,10 +985,10 @@ def initialise(
                                cfg.q_length_m_per_sqrt_s ** 2))[act]
     p0 = np.where(root, cfg.p0_root_m ** 2,
                   np.where(ang, cfg.p0_angle_rad ** 2, cfg.p0_length_m ** 2))[act]
-    if cfg.length_noise_scale:
+    if noise_scale:
         f_len = np.ones(model.n_state)
         for i, name in enumerate(model.length_names):
-            f_len[model.length_slice.start + i] = cfg.length_noise_scale.get(name, 1.0)
+            f_len[model.length_slice.start + i] = noise_scale.get(name, 1.0)
         q_rate = q_rate * (f_len[act] ** 2)
         p0 = p0 * (f_len[act] ** 2)
     moving = (root | ang)[act]  # states that get a velocity in the CV model

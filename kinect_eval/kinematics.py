@@ -34,7 +34,8 @@ import pinocchio as pin
 from kinect_eval import kernels
 from kinect_eval.errors import ModelError
 
-__all__ = ["DofRow", "HumanModel", "Kinematics", "build_model", "inverse_kinematics"]
+__all__ = ["DofRow", "HumanModel", "Kinematics", "build_model", "inverse_kinematics",
+           "split_side_lengths"]
 
 _AXES = {"x": 0, "y": 1, "z": 2}
 _REVOLUTE = (pin.JointModelRX, pin.JointModelRY, pin.JointModelRZ)
@@ -122,6 +123,45 @@ class HumanModel:
 
 def _fail(source: str, what: str) -> ModelError:
     return ModelError(f"{source}: {what}")
+
+
+def split_side_lengths(d: Mapping[str, Any], names: Sequence[str],
+                       source: str = "<memory>") -> dict[str, Any]:
+    """A copy of the model table ``d`` in which each symmetric length of ``names`` (one that
+    drives a right and a left joint, ``*_r`` and ``*_l``) becomes two lengths,
+    ``<name>_r`` and ``<name>_l``, each driving its own side's joint with the same default
+    and limits: the state grows by one entry per name. The shipped model has the paper's
+    one length per left/right pair (``[fusion] side_lengths``, docs/fusion.md).
+    """
+    want = list(dict.fromkeys(str(n) for n in names))
+    if len(want) != len(names):
+        raise _fail(source, "side_lengths: a length is listed twice")
+    try:
+        lengths = [dict(ln) for ln in d["lengths"]]
+    except (KeyError, TypeError, ValueError) as exc:
+        raise _fail(source, f"missing or bad top-level entry: {exc}") from None
+    by_name = {str(ln.get("name")): ln for ln in lengths}
+    unknown = [n for n in want if n not in by_name]
+    if unknown:
+        raise _fail(source, f"side_lengths: unknown length(s) {', '.join(unknown)} "
+                            f"(known: {', '.join(by_name)})")
+    out: list[dict[str, Any]] = []
+    for ln in lengths:
+        name = str(ln["name"])
+        if name not in want:
+            out.append(ln)
+            continue
+        joints = list(ln.get("joints", []))
+        sides = sorted(str(j.get("joint", ""))[-2:] for j in joints)
+        if sides != ["_l", "_r"]:
+            raise _fail(source, f"side_lengths: length {name!r} does not drive one right "
+                                f"(*_r) and one left (*_l) joint, so it has no sides")
+        for side in ("_r", "_l"):
+            j = next(j for j in joints if str(j["joint"]).endswith(side))
+            seg = str(ln.get("segment", name))
+            out.append({**ln, "name": name + side, "joints": [dict(j)],
+                        "segment": f"{seg} ({'right' if side == '_r' else 'left'})"})
+    return {**dict(d), "lengths": out}
 
 
 def build_model(d: Mapping[str, Any], source: str = "<memory>") -> HumanModel:

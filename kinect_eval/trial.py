@@ -45,7 +45,15 @@ from kinect_eval.evaluate import (
     joint_errors_m,
     segment_errors_m,
 )
-from kinect_eval.fusion import DEFAULT_VARIANTS, forward_key, fuse_variants, load_model, make_stream
+from kinect_eval.fusion import (
+    DEFAULT_VARIANTS,
+    FusionConfig,
+    forward_key,
+    fuse_variants,
+    length_noise_scales,
+    load_model,
+    make_stream,
+)
 from kinect_eval.io.detect import load_markers, load_skeleton
 from kinect_eval.io.machine import trim_freed_memory
 from kinect_eval.io.manifest import load_session
@@ -518,10 +526,16 @@ def chosen_sensors(sensors: Sequence[Any], sensor_model: str,
     return chosen
 
 
-@functools.lru_cache(maxsize=1)
-def _model() -> HumanModel:
+@functools.lru_cache(maxsize=4)
+def _model(side_lengths: tuple[str, ...] = ()) -> HumanModel:
+    """The shipped human model, with the protocol's ``[fusion] side_lengths`` split."""
+    return load_model(side_lengths=side_lengths)
 
-    return load_model()
+
+def check_fusion_model(config: FusionConfig) -> None:
+    """Raise :class:`KinectEvalError` before any work if the protocol's ``[fusion]`` lengths
+    (``side_lengths``, ``length_noise_scale``) do not fit the human model."""
+    length_noise_scales(config, _model(config.side_lengths))
 
 
 def fuse_group(ctx: RunContext, trial_id: str, reference: JointCentres, fi: FusionInput,
@@ -539,7 +553,8 @@ def fuse_group(ctx: RunContext, trial_id: str, reference: JointCentres, fi: Fusi
     """
     t = time.perf_counter()
     try:
-        results = fuse_variants(fi.streams, _model(), tuple(variants),
+        results = fuse_variants(fi.streams, _model(ctx.protocol.fusion.side_lengths),
+                                tuple(variants),
                                 config=ctx.protocol.fusion)
     except KinectEvalError as exc:
         raise RunStageError(f"trial {trial_id}, {fi.sensor_model} fusion "

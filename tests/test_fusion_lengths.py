@@ -116,8 +116,9 @@ def test_shipped_protocol_holds_the_limb_lengths():
     assert set(fusion["length_noise_scale"]) == {"upper_arm", "forearm", "shank", "foot"}
     tuning = fusion["tuning"]
     assert fusion["length_init_window_s"] == float("inf")
+    assert fusion["side_lengths"] == []  # the paper's one length per pair (compared, kept)
     assert {"length_init", "length_noise_scale", "joint_sigma_scale",
-            "length_init_window_s"} <= set(tuning["parameters"])
+            "length_init_window_s", "side_lengths"} <= set(tuning["parameters"])
     assert {0, 100, 101, 102} <= set(tuning["seeds"])
 
 
@@ -319,3 +320,99 @@ def test_length_measurements_need_the_models_joints():
         _segment_pairs(names, ["clavicle_l"])
     assert _segment_pairs(FUSED_JOINTS, ["clavicle_r"]) == [
         (FUSED_JOINTS.index("neck"), FUSED_JOINTS.index("shoulder_r"))]
+
+
+def _sided_streams(right_m: float, left_m: float, n: int = 150):
+    """Two noise-free cameras at 30 Hz whose right forearm is ``right_m`` long and left one
+    ``left_m`` (the rest of the body at the model's defaults), arms swinging so the
+    filter has to follow the wrists."""
+    from kinect_eval.fusion import SensorStream
+
+    model = load_model()
+    kin = model.kinematics()
+    t = np.arange(n) / 30.0
+    p = np.empty((n, len(FUSED_JOINTS), 3))
+    for k in range(n):
+        x = model.default_x.copy()
+        for side in ("r", "l"):
+            x[model.index(f"elbow_flexion_{side}")] = 0.6 + 0.4 * np.sin(2 * np.pi * t[k] / 2)
+        p[k] = kin.positions(x)
+    for side, length in (("_r", right_m), ("_l", left_m)):
+        e, w = FUSED_JOINTS.index("elbow" + side), FUSED_JOINTS.index("wrist" + side)
+        u = p[:, w] - p[:, e]
+        p[:, w] = p[:, e] + length * u / np.linalg.norm(u, axis=1, keepdims=True)
+    J = len(FUSED_JOINTS)
+    return [SensorStream(f"k{s}", "kinect2", FUSED_JOINTS, t, p.copy(),
+                         np.full((n, J), 2, np.int8), np.full(n, 2.5), np.full(n, 0.3),
+                         np.ones(n)) for s in range(2)]
+
+
+def test_side_lengths_give_each_side_its_own_length():
+    """``[fusion] side_lengths``: a pair estimated per side. Two noise-free cameras whose
+    right forearm is 0.27 m and left 0.22 m: with the paper's one length per pair both fused
+    forearms take the pair's 0.245 (25 mm off on each side, the Table 3 cells of a camera
+    bias that differs by side); per side each is recovered. A pair's name in
+    ``length_noise_scale`` holds both of its sides."""
+    from kinect_eval.fusion import fuse, initialise
+
+    streams = _sided_streams(0.27, 0.22)
+    paired = FusionConfig()
+    sided = FusionConfig.from_mapping({"side_lengths": ["forearm"]})
+    m_sided = load_model(side_lengths=sided.side_lengths)
+    s0 = initialise(streams, load_model(), "noH", paired)
+    s1 = initialise(streams, m_sided, "noH", sided)
+    m = load_model()
+    assert s0.x_fixed[m.index("forearm")] == pytest.approx(0.245, abs=1e-9)
+    assert s1.x_fixed[m_sided.index("forearm_r")] == pytest.approx(0.27, abs=1e-9)
+    assert s1.x_fixed[m_sided.index("forearm_l")] == pytest.approx(0.22, abs=1e-9)
+    # the held scale (0.03, shipped under the pair's name) applies to both sides
+    i_r, i_l = (list(np.flatnonzero(s1.active)).index(m_sided.index(n))
+                for n in ("forearm_r", "forearm_l"))
+    p0 = np.diag(s1.P0)
+    assert p0[i_r] == pytest.approx((0.03 * sided.p0_length_m) ** 2)
+    assert p0[i_l] == pytest.approx((0.03 * sided.p0_length_m) ** 2)
+    r0 = fuse(streams, load_model(), "noH", paired)
+    r1 = fuse(streams, m_sided, "noH", sided)
+    for side, want in (("forearm_r", 0.27), ("forearm_l", 0.22)):
+        assert np.median(r1.segment_lengths[side]) == pytest.approx(want, abs=1e-3)
+        assert abs(np.median(r0.segment_lengths[side]) - want) > 0.02
+
+
+def test_side_lengths_are_checked():
+    from kinect_eval.fusion import initialise
+
+    with pytest.raises(KinectEvalError, match="side_lengths must be a list"):
+        FusionConfig.from_mapping({"side_lengths": "forearm"})
+    with pytest.raises(KinectEvalError, match="listed twice"):
+        FusionConfig.from_mapping({"side_lengths": ["foot", "foot"]})
+    streams = _sided_streams(0.27, 0.22, n=40)
+    # a config asking for per-side lengths with the paired model: told how to load it
+    with pytest.raises(KinectEvalError, match=r"no per-side lengths for forearm.*load_model"):
+        initialise(streams, load_model(), "noH",
+                   FusionConfig.from_mapping({"side_lengths": ["forearm"]}))
+    # a side's own name is known only when the pair is split
+    cfg = FusionConfig.from_mapping({"length_noise_scale": {"forearm_r": 0.1}})
+    with pytest.raises(KinectEvalError, match="unknown length.*forearm_r"):
+        initialise(streams, load_model(), "noH", cfg)
+
+
+def test_a_run_with_bad_side_lengths_stops_before_any_work(tmp_path):
+    """A protocol whose ``side_lengths`` names a length without sides fails at validation,
+    naming the key, and writes no output folder."""
+    from pathlib import Path
+
+    root = tmp_path / "session"
+    simulate_session(root, protocol="colombel2020", seed=31, tasks=["squat"],
+                     repetitions=1, duration_s=3.0)
+    text = Path("protocols/colombel2020.toml").read_text()
+    anchor = "side_lengths = []\n"
+    assert anchor in text
+    proto = tmp_path / "proto.toml"
+    proto.write_text(text.replace(anchor, 'side_lengths = ["head"]\n', 1))
+    manifest = root / "session.toml"
+    m = manifest.read_text()
+    assert 'protocol = "colombel2020"' in m
+    manifest.write_text(m.replace('protocol = "colombel2020"', f'protocol = "{proto}"', 1))
+    with pytest.raises(KinectEvalError, match="side_lengths: length 'head' does not drive"):
+        run_session(root, tmp_path / "out", RunOptions(jobs=1, variants=("noH",)))
+    assert not (tmp_path / "out").exists()

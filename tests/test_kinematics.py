@@ -235,3 +235,54 @@ def test_fast_positions_and_gathered_jacobian_equal_pinocchio(model):
             np.testing.assert_allclose(h2, h, atol=1e-13)
             np.testing.assert_allclose(H2, H, atol=1e-13)
             np.testing.assert_allclose(slow.positions(xa), oMi, atol=1e-13)
+
+
+SIDED = ("upper_arm", "forearm", "shank", "foot", "pelvis_half_width")
+
+
+def test_side_lengths_split_a_pair_into_its_two_sides(model):
+    """``load_model(side_lengths=...)``: each named pair becomes ``<name>_r`` / ``<name>_l``,
+    one state each; the bone between the side's two joint centres (measured on the points,
+    not read back from the state) has the side's own length; with both sides equal the
+    points are the paired model's."""
+    sided = load_model(side_lengths=SIDED)
+    assert sided.n_state == model.n_state + len(SIDED)
+    for n in SIDED:
+        assert {n + "_r", n + "_l"} <= set(sided.length_names)
+        assert n not in sided.length_names
+    rng = np.random.default_rng(21)
+    x = _pose(model, rng)
+    xs = sided.default_x.copy()
+    for i, name in enumerate(sided.state_names):
+        stem = name[:-2] if name[:-2] in SIDED else name
+        xs[i] = x[model.index(stem)]
+    np.testing.assert_allclose(sided.kinematics().positions(xs),
+                               model.kinematics().positions(x), atol=1e-12)
+    pts = sided.point_names
+    bones = {"upper_arm": ("shoulder", "elbow"), "forearm": ("elbow", "wrist"),
+             "shank": ("knee", "ankle"), "foot": ("ankle", "foot")}
+    xs[sided.index("forearm_r")], xs[sided.index("forearm_l")] = 0.27, 0.22
+    xs[sided.index("shank_r")], xs[sided.index("shank_l")] = 0.45, 0.40
+    p = sided.kinematics().positions(xs)
+    for n, (a, b) in bones.items():
+        for s in ("_r", "_l"):
+            d = np.linalg.norm(p[pts.index(b + s)] - p[pts.index(a + s)])
+            assert d == pytest.approx(xs[sided.index(n + s)], abs=1e-12)
+    # the Jacobian of the split lengths is exact too
+    kin = sided.kinematics()
+    _, H = (a.copy() for a in kin.evaluate(xs))
+    eps = 1e-6
+    for n in ("forearm_r", "forearm_l", "pelvis_half_width_l"):
+        d = np.zeros(sided.n_state)
+        d[sided.index(n)] = eps
+        fd = (kin.evaluate(xs + d)[0].copy() - kin.evaluate(xs - d)[0].copy()) / (2 * eps)
+        np.testing.assert_allclose(H[:, sided.index(n)], fd, atol=1e-7)
+
+
+def test_side_lengths_errors():
+    with pytest.raises(ModelError, match="unknown length.*toe"):
+        load_model(side_lengths=("toe",))
+    with pytest.raises(ModelError, match="'head' does not drive one right"):
+        load_model(side_lengths=("head",))
+    with pytest.raises(ModelError, match="listed twice"):
+        load_model(side_lengths=("foot", "foot"))
