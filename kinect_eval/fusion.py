@@ -32,7 +32,7 @@ from threadpoolctl import threadpool_limits
 
 from kinect_eval import ekf, kernels
 from kinect_eval.adaptive_r import AdaptiveR
-from kinect_eval.errors import FusionError, KinectEvalError
+from kinect_eval.errors import FusionError, KinectEvalError, ModelError
 from kinect_eval.heuristics import body_yaw as _body_yaw
 from kinect_eval.heuristics import check_heuristic_names, sensor_weights, w_skeleton
 from kinect_eval.heuristics import spine_base_depth as _spine_base_depth
@@ -46,8 +46,9 @@ from kinect_eval.timealign import match_frames
 
 __all__ = [
     "DEFAULT_VARIANTS", "FUSED_JOINTS", "FusionConfig", "FusionResult", "SegmentLengthRows",
-    "SensorStream", "Variant", "forward_key", "fuse", "fuse_variants", "length_measurements",
-    "length_noise_scales", "load_model", "make_stream", "parse_variant", "swap_companions",
+    "SensorStream", "Variant", "check_length_settings", "forward_key", "fuse", "fuse_variants",
+    "length_measurements", "length_noise_scales", "load_model", "make_stream", "parse_variant",
+    "swap_companions",
 ]
 
 #: The 18 joint centres of the human model, in the order of ``h(x)``.
@@ -888,6 +889,17 @@ def _check_inputs(
     if t.ndim != 1 or t.size == 0 or not np.isfinite(t).all() or np.any(np.diff(t) <= 0):
         raise FusionError("output time line must be finite and strictly increasing")
     return streams, t
+
+
+def check_length_settings(cfg: FusionConfig) -> None:
+    """Raise :class:`KinectEvalError` if the ``[fusion]`` length settings (``side_lengths``,
+    ``length_noise_scale``) do not fit the shipped human model (validation runs this before
+    any work)."""
+    try:
+        model = load_model(side_lengths=cfg.side_lengths)
+    except ModelError as exc:  # a side_lengths name the model's table has no sides for
+        raise KinectEvalError(f"[fusion] {exc}") from None
+    length_noise_scales(cfg, model)
 
 
 def length_noise_scales(cfg: FusionConfig, model: HumanModel) -> dict[str, float]:

@@ -83,7 +83,6 @@ from kinect_eval.trial import (
     RunContext,
     TrialPrep,
     assemble_trial,
-    check_fusion_model,
     chosen_sensors,
     fuse_group,
     fused_placements,
@@ -385,7 +384,6 @@ def _run_session(session_dir: str | Path, out_dir: str | Path | None,
 
     for v in variants:
         parse_variant(v)
-    check_fusion_model(config)
     n = len(session.trials)
     jobs = max(1, min(jobs, n * max(1, len(variants))))
     frames = _fusion_frames(session, report, fused_placements(ctx), len(variants))

@@ -47,10 +47,8 @@ from kinect_eval.evaluate import (
 )
 from kinect_eval.fusion import (
     DEFAULT_VARIANTS,
-    FusionConfig,
     forward_key,
     fuse_variants,
-    length_noise_scales,
     load_model,
     make_stream,
 )
@@ -530,12 +528,6 @@ def chosen_sensors(sensors: Sequence[Any], sensor_model: str,
 def _model(side_lengths: tuple[str, ...] = ()) -> HumanModel:
     """The shipped human model, with the protocol's ``[fusion] side_lengths`` split."""
     return load_model(side_lengths=side_lengths)
-
-
-def check_fusion_model(config: FusionConfig) -> None:
-    """Raise :class:`KinectEvalError` before any work if the protocol's ``[fusion]`` lengths
-    (``side_lengths``, ``length_noise_scale``) do not fit the human model."""
-    length_noise_scales(config, _model(config.side_lengths))
 
 
 def fuse_group(ctx: RunContext, trial_id: str, reference: JointCentres, fi: FusionInput,

@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from kinect_eval.errors import KinectEvalError, ValidationFailed
+from kinect_eval.fusion import check_length_settings
 from kinect_eval.io.detect import load_markers, load_skeleton
 from kinect_eval.io.files import input_problem
 from kinect_eval.io.markersets import load_marker_set
@@ -172,6 +173,11 @@ def validate_session(session: Session, *, keep_recordings: bool = False,
             protocol = load_protocol(session.protocol_path)
         except KinectEvalError as exc:
             found.problems.append(f"{found.fname}: session.protocol: {exc}")
+    if protocol is not None:
+        try:  # the [fusion] lengths against the human model, before any long work
+            check_length_settings(protocol.fusion)
+        except KinectEvalError as exc:
+            found.problems.append(f"{session.protocol_path.name}: {exc}")
     required: tuple[str, ...] = ()
     try:
         required = tuple(load_marker_set(session.marker_set).required_labels())

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from kinect_eval.errors import KinectEvalError
+from kinect_eval.errors import KinectEvalError, ValidationFailed
 from kinect_eval.fusion import FUSED_JOINTS, FusionConfig, initial_lengths, load_model
 from kinect_eval.io.resources import read_toml
 from kinect_eval.pipeline import RunOptions, run_session
@@ -397,8 +397,9 @@ def test_side_lengths_are_checked():
 
 
 def test_a_run_with_bad_side_lengths_stops_before_any_work(tmp_path):
-    """A protocol whose ``side_lengths`` names a length without sides fails at validation,
-    naming the key, and writes no output folder."""
+    """A protocol whose ``side_lengths`` names a length without sides fails at validation
+    (``kinect-eval validate`` and the start of ``run``), naming the protocol file and the key,
+    and writes no output folder."""
     from pathlib import Path
 
     root = tmp_path / "session"
@@ -413,6 +414,7 @@ def test_a_run_with_bad_side_lengths_stops_before_any_work(tmp_path):
     m = manifest.read_text()
     assert 'protocol = "colombel2020"' in m
     manifest.write_text(m.replace('protocol = "colombel2020"', f'protocol = "{proto}"', 1))
-    with pytest.raises(KinectEvalError, match="side_lengths: length 'head' does not drive"):
+    with pytest.raises(ValidationFailed, match=r"proto\.toml: .*side_lengths: length 'head' "
+                       r"does not drive one right"):
         run_session(root, tmp_path / "out", RunOptions(jobs=1, variants=("noH",)))
     assert not (tmp_path / "out").exists()
