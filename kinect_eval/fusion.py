@@ -913,16 +913,16 @@ def length_noise_scales(cfg: FusionConfig, model: HumanModel) -> dict[str, float
             f"[fusion] side_lengths: the model has no per-side lengths for "
             f"{', '.join(missing)} (its lengths: {', '.join(model.length_names)}); load it "
             f"with load_model(side_lengths=config.side_lengths)")
-    pairs = {n[:-2] for n in names if n[-2:] in ("_r", "_l") and n[:-2] in cfg.side_lengths}
-    unknown = sorted(set(cfg.length_noise_scale) - names - pairs)
+    pairs = set(cfg.side_lengths)  # every one is split (checked above)
+    scale = cfg.length_noise_scale
+    unknown = sorted(set(scale) - names - pairs)
     if unknown:
         known = ", ".join([*model.length_names, *sorted(pairs)])
         raise KinectEvalError(f"[fusion.length_noise_scale]: unknown length(s) "
                               f"{', '.join(unknown)} (known: {known})")
     out: dict[str, float] = {}
     for n in model.length_names:
-        stem = n[:-2] if n[:-2] in pairs else None
-        v = cfg.length_noise_scale.get(n, cfg.length_noise_scale.get(stem or n))
+        v = scale.get(n, scale.get(n[:-2]) if n[:-2] in pairs else None)
         if v is not None:
             out[n] = float(v)
     return out

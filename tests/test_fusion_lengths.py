@@ -70,11 +70,20 @@ def test_length_noise_scale_is_checked():
         initialise([], load_model(), "H", cfg)
 
 
+def _two_cameras(t: np.ndarray, p: np.ndarray):
+    """Two noise-free Kinect 2 streams seeing ``p`` ``(N, 18, 3)`` at times ``t``, every joint
+    tracked, facing, at 2.5 m."""
+    from kinect_eval.fusion import SensorStream
+
+    n, J = p.shape[:2]
+    return [SensorStream(f"k{s}", "kinect2", FUSED_JOINTS, t, p.copy(),
+                         np.full((n, J), 2, np.int8), np.full(n, 2.5), np.full(n, 0.3),
+                         np.ones(n)) for s in range(2)]
+
+
 def _forearm_streams(first_m: float, later_m: float, switch_s: float, n: int = 180):
     """Two noise-free cameras at 30 Hz whose forearms (both sides) are ``first_m`` long
     before ``switch_s`` and ``later_m`` after, the rest of the body at the model's defaults."""
-    from kinect_eval.fusion import SensorStream
-
     model = load_model()
     kin = model.kinematics()
     t = np.arange(n) / 30.0
@@ -84,10 +93,7 @@ def _forearm_streams(first_m: float, later_m: float, switch_s: float, n: int = 1
         e, w = FUSED_JOINTS.index("elbow" + side), FUSED_JOINTS.index("wrist" + side)
         u = (base[w] - base[e]) / np.linalg.norm(base[w] - base[e])
         p[:, w] = base[e] + np.where(t < switch_s, first_m, later_m)[:, None] * u
-    J = len(FUSED_JOINTS)
-    return [SensorStream(f"k{s}", "kinect2", FUSED_JOINTS, t, p.copy(),
-                         np.full((n, J), 2, np.int8), np.full(n, 2.5), np.full(n, 0.3),
-                         np.ones(n)) for s in range(2)]
+    return _two_cameras(t, p)
 
 
 def test_held_lengths_start_from_the_whole_trial():
@@ -326,8 +332,6 @@ def _sided_streams(right_m: float, left_m: float, n: int = 150):
     """Two noise-free cameras at 30 Hz whose right forearm is ``right_m`` long and left one
     ``left_m`` (the rest of the body at the model's defaults), arms swinging so the
     filter has to follow the wrists."""
-    from kinect_eval.fusion import SensorStream
-
     model = load_model()
     kin = model.kinematics()
     t = np.arange(n) / 30.0
@@ -341,10 +345,7 @@ def _sided_streams(right_m: float, left_m: float, n: int = 150):
         e, w = FUSED_JOINTS.index("elbow" + side), FUSED_JOINTS.index("wrist" + side)
         u = p[:, w] - p[:, e]
         p[:, w] = p[:, e] + length * u / np.linalg.norm(u, axis=1, keepdims=True)
-    J = len(FUSED_JOINTS)
-    return [SensorStream(f"k{s}", "kinect2", FUSED_JOINTS, t, p.copy(),
-                         np.full((n, J), 2, np.int8), np.full(n, 2.5), np.full(n, 0.3),
-                         np.ones(n)) for s in range(2)]
+    return _two_cameras(t, p)
 
 
 def test_side_lengths_give_each_side_its_own_length():
