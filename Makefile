@@ -28,7 +28,7 @@ check: $(STAMP)
 	$(BIN)/ruff check kinect_eval cli tests bench
 	$(BIN)/mypy
 
-# make bench also installs the optional "bench" extra (biorbd, for the side-by-side of issue 10)
+# make bench also installs the optional "bench" extra (biorbd, for the side-by-side)
 BENCH_STAMP := $(VENV)/.bench-installed
 $(BENCH_STAMP): $(STAMP)
 	PYTHONWARNINGS="ignore:Editable installation" $(BIN)/pip install -q -c constraints.txt -e '.[dev,bench]'

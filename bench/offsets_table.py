@@ -1,4 +1,4 @@
-"""Clock-offset estimates against the truth on simulated sessions (issue 16): the trust rule's
+"""Clock-offset estimates against the truth on simulated sessions: the trust rule's
 calibration and the table of docs/calibration.md.
 
 Usage (from the project root, ``.venv/bin/python bench/offsets_table.py ...``)::
@@ -46,11 +46,11 @@ def _seeds(text: str) -> list[int]:
 
 
 def _protocol(profile: str) -> Any:
-    from kinect_eval.io.protocol import load_simulation_protocol
+    from kinect_eval.simulate.protocol import load_simulation_protocol
 
     if profile == "protocol":
         return load_simulation_protocol("colombel2020")
-    try:  # stress profiles of the simulator (issue 17, protocols/stress/), when present
+    try:  # stress profiles of the simulator (protocols/stress/), when present
         return load_simulation_protocol("colombel2020", profile)  # type: ignore[call-arg,unused-ignore]
     except TypeError:
         raise SystemExit(f"profile {profile!r}: this simulator has no stress profiles") from None
@@ -90,11 +90,11 @@ def _row(base: dict[str, Any], est: Any, true_s: float) -> dict[str, Any]:
 
 def estimates_for_seed(seed: int, profile: str = "protocol") -> list[dict[str, Any]]:
     """Every estimate of one simulated session (all tasks) as rows."""
+    from kinect_eval.alignment.timealign import alignment_pair, estimate_joint_offset
     from kinect_eval.io.resources import read_toml
     from kinect_eval.recordings import JointCentres
     from kinect_eval.simulate.recordings import simulate_arrays
     from kinect_eval.simulate.truth import TRUTH_JOINTS
-    from kinect_eval.timealign import alignment_pair, estimate_joint_offset
 
     proto = _protocol(profile)
     window = float(read_toml(proto.path).get("alignment", {}).get("max_offset_s", 1.0))
@@ -137,7 +137,7 @@ def cmd_estimates(args: argparse.Namespace) -> None:
 
 # --------------------------------------------------------------------------- trust rule
 def trusted(df: pd.DataFrame, rule: dict[str, float]) -> pd.Series:
-    """The trust rule of :func:`kinect_eval.timealign.estimate_joint_offset` on rows."""
+    """The trust rule of :func:`kinect_eval.alignment.timealign.estimate_joint_offset` on rows."""
     half = 0.5 * (df["ci_high_s"] - df["ci_low_s"])
     margin = (df["quality"] - df["second_peak"]).fillna(np.inf)
     return (df["found"].astype(bool) & (half <= rule["max_ci_halfwidth_s"])
@@ -215,8 +215,7 @@ def cmd_table(args: argparse.Namespace) -> None:
     if args.rule:
         rule = json.loads(args.rule)
     else:
-        from kinect_eval import timealign as ta
-
+        from kinect_eval.alignment import timealign as ta
         rule = {"max_ci_halfwidth_s": ta.TRUST_MAX_CI_HALFWIDTH_S,
                 "min_quality": ta.TRUST_MIN_QUALITY, "min_peak_margin": ta.TRUST_MIN_PEAK_MARGIN,
                 "min_motion": ta.TRUST_MIN_MOTION}
@@ -231,9 +230,9 @@ def _sessions_for_seed(seed: int, profile: str, root: Path, repetitions: int | N
     import dataclasses
     import tomllib
 
-    from kinect_eval.io.manifest import dump_manifest
-    from kinect_eval.io.session_writer import write_session
+    from kinect_eval.session.manifest_file import dump_manifest
     from kinect_eval.simulate.recordings import simulate_arrays
+    from kinect_eval.simulate.writer import write_session
 
     proto = _protocol(profile)
     arrays = simulate_arrays(proto, seed, repetitions=repetitions)
@@ -259,7 +258,7 @@ def fused_for_seed(seed: int, profile: str, root: str, repetitions: int | None,
                    variants: tuple[str, ...]) -> list[dict[str, Any]]:
     """Fused (and raw) totals of one seed's session run with estimated and with true
     offsets."""
-    from kinect_eval.pipeline import RunOptions, run_session
+    from kinect_eval.pipeline.run import RunOptions, run_session
 
     base = Path(root) / f"{profile}_{seed}"
     if (base / "true" / "session.toml").is_file() and (base / "estimated" / "session.toml"

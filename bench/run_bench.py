@@ -32,8 +32,8 @@ from pathlib import Path
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from kinect_eval import ekf
-from kinect_eval.fusion import FUSED_JOINTS, SensorStream, fuse, load_model
+from kinect_eval.fusion import ekf
+from kinect_eval.fusion.engine import FUSED_JOINTS, SensorStream, fuse, load_model
 from kinect_eval.io.atomic import write_text
 
 RATE_HZ = 30.0

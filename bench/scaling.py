@@ -1,4 +1,4 @@
-"""How the cost of ``kinect-eval run`` grows with the length of a recording (issue 15).
+"""How the cost of ``kinect-eval run`` grows with the length of a recording.
 
 Usage: ``python bench/scaling.py [--out reports/bench.json] [--lengths 30,120,480]``
 
@@ -65,7 +65,7 @@ def simulate(length_s: float, work: Path) -> Path:
 
 def recorded_s(session: Path) -> float:
     from kinect_eval.io.c3d import load_c3d
-    from kinect_eval.io.manifest import load_session
+    from kinect_eval.session.manifest_file import load_session
 
     s = load_session(session)
     m = load_c3d(s.trials[0].c3d)

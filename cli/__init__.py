@@ -1,1 +1,2 @@
-"""The ``kinect-eval`` command line: thin wrappers over :mod:`kinect_eval.pipeline` and friends."""
+"""The ``kinect-eval`` command line: thin wrappers over :mod:`kinect_eval.pipeline.run` and
+friends."""

@@ -42,10 +42,10 @@ def command(a_recording: Path, b_recording: Path, json_out: Path | None,
     residual (median joint distance after alignment, mm), the frames used and whether the
     transform converged.
     """
-    from kinect_eval.calibration import calibrate_skeletons
+    from kinect_eval.alignment.calibration import calibrate_skeletons
+    from kinect_eval.alignment.timealign import estimate_offset_between
     from kinect_eval.io.atomic import write_text
     from kinect_eval.io.detect import load_skeleton
-    from kinect_eval.timealign import estimate_offset_between
 
     if offset_s is not None and not math.isfinite(offset_s):
         raise click.BadParameter("must be a finite number of seconds", param_hint="--offset-s")

@@ -43,9 +43,9 @@ def command(cohort: Path, out_dir: Path, jobs: int, executor: str, scheduler: st
     between-subject statistics (docs/cohort.md). Exits with 1 when some sessions failed (the
     others are evaluated and reported; the failures are listed in cohort.json and the report).
     """
-    from kinect_eval.cohort import CohortOptions, SessionOutcome, run_cohort
     from kinect_eval.errors import CohortError
-    from kinect_eval.pipeline import RunOptions
+    from kinect_eval.pipeline.cohort import CohortOptions, SessionOutcome, run_cohort
+    from kinect_eval.pipeline.run import RunOptions
 
     run = RunOptions(frame=frame, variants=parse_variants(variants),
                      placements_deg=parse_placements(placements))

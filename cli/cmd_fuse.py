@@ -1,5 +1,5 @@
 """``kinect-eval fuse REC1 REC2 ... -o OUT.csv [--calibration B.json ...]``: fuse skeleton
-recordings with the EKF of :mod:`kinect_eval.fusion`.
+recordings with the EKF of :mod:`kinect_eval.fusion.engine`.
 
 Every recording after the first is brought into the first one's frame and clock by a
 calibration JSON (``kinect-eval calibrate REC1 RECk --json RECk.json``: ``rotation``,
@@ -19,8 +19,8 @@ from pathlib import Path
 
 import click
 
+from kinect_eval.alignment.multicam import RESIDUAL_WARN_MM
 from kinect_eval.errors import KinectEvalError
-from kinect_eval.multicam import RESIDUAL_WARN_MM
 
 __all__ = ["command"]
 
@@ -60,12 +60,12 @@ def command(recordings: tuple[Path, ...], out: Path, fmt: str | None, y_up: bool
             variant: str, protocol: str, model_name: str,
             lengths_out: Path | None) -> None:
     """Fuse skeleton RECORDINGS (Kinect 2 / Azure Kinect files) into one skeleton."""
-    from kinect_eval.fusion import fuse, load_model, make_stream, parse_variant
+    from kinect_eval.alignment.multicam import calibrated_residual
+    from kinect_eval.fusion.engine import fuse, load_model, make_stream, parse_variant
     from kinect_eval.io.calfile import read_calibration_json
     from kinect_eval.io.detect import load_skeleton
     from kinect_eval.io.joint_output import output_format, write_joint_centres
-    from kinect_eval.io.protocol import load_protocol
-    from kinect_eval.multicam import calibrated_residual
+    from kinect_eval.session.protocol_file import load_protocol
 
     parse_variant(variant)  # fail before reading files
     out_fmt = output_format(out, fmt)

@@ -23,7 +23,7 @@ def command(folder: Path, force: bool, protocol: str, marker_set: str) -> None:
     sensors by folder and name prefix (rule in docs/session.md). Refuses to overwrite an
     existing manifest without --force.
     """
-    from kinect_eval.io.manifest import init_session
+    from kinect_eval.session.manifest_file import init_session
 
     protocol = _as_manifest_path(protocol, folder)
     marker_set = _as_manifest_path(marker_set, folder)

@@ -8,8 +8,8 @@ import click
 
 from kinect_eval.io.atomic import write_text
 from kinect_eval.io.detect import load_markers
-from kinect_eval.io.markersets import known_marker_sets, load_marker_set
-from kinect_eval.markerset_suggest import suggest_marker_set
+from kinect_eval.reference.markersets import known_marker_sets, load_marker_set
+from kinect_eval.reference.suggest import suggest_marker_set
 
 __all__ = ["command"]
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from kinect_eval.reference import DEFAULT_MEASUREMENTS_MM, HIP_METHODS
+from kinect_eval.reference.centres import DEFAULT_MEASUREMENTS_MM, HIP_METHODS
 
 __all__ = ["command"]
 
@@ -70,9 +70,9 @@ def command(trial: Path, marker_set: str, output: Path, fmt: str | None, y_up: b
     """
     from kinect_eval.io.detect import load_markers
     from kinect_eval.io.joint_output import output_format, write_joint_centres
-    from kinect_eval.io.markersets import load_marker_set
     from kinect_eval.io.tables import write_segment_lengths_csv
-    from kinect_eval.reference import reference_joint_centres
+    from kinect_eval.reference.centres import reference_joint_centres
+    from kinect_eval.reference.markersets import load_marker_set
     from kinect_eval.segments import segment_lengths
 
     if not (np.isfinite(fill_gaps_s) and fill_gaps_s >= 0):

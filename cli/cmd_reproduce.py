@@ -6,7 +6,8 @@ evaluation seed that was never used to fit the sensor models nor to tune the fus
 ``comparison.md`` placing every reproduced cell beside the published one, each column
 labelled FITTED, TUNED or PREDICTION; then the same totals and improvements over several
 evaluation seeds (``multiseed.csv`` and a section of ``comparison.md``). Those seeds start
-first, in ``--jobs`` worker processes (:class:`kinect_eval.robustness.MultiseedRun`), and run
+first, in ``--jobs`` worker processes (:class:`kinect_eval.pipeline.robustness.MultiseedRun`), and
+run
 beside the reported seed's simulation, run and report.
 """
 
@@ -19,7 +20,7 @@ from typing import Any
 import click
 
 from kinect_eval.cli.cmd_run import Progress
-from kinect_eval.pipeline import RunOptions, default_jobs, run_session
+from kinect_eval.pipeline.run import RunOptions, default_jobs, run_session
 
 __all__ = ["PROTOCOL", "command"]
 
@@ -43,12 +44,16 @@ PROTOCOL = "colombel2020"
 def command(out_dir: Path, work_dir: Path, seed: int | None, n_seeds: int, jobs: int | None,
             quiet: bool) -> None:
     """Rebuild the paper's Tables 2-3 and Fig. 4 from a simulated session of its protocol."""
-    from kinect_eval.comparison import Provenance, comparison_markdown, multiseed_markdown
-    from kinect_eval.fusion import DEFAULT_VARIANTS
+    from kinect_eval.evaluation.comparison import (
+        Provenance,
+        comparison_markdown,
+        multiseed_markdown,
+    )
+    from kinect_eval.evaluation.published import load_published
+    from kinect_eval.evaluation.robustness import PAPER_EVAL_SEEDS
+    from kinect_eval.fusion.engine import DEFAULT_VARIANTS
     from kinect_eval.io.atomic import write_text
-    from kinect_eval.io.published import load_published
-    from kinect_eval.robustness import (
-        PAPER_EVAL_SEEDS,
+    from kinect_eval.pipeline.robustness import (
         MultiseedRun,
         default_variants,
         fit_seed,

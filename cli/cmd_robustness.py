@@ -1,4 +1,4 @@
-"""``kinect-eval robustness``: the evaluation over stress profiles x seeds (issue 17)."""
+"""``kinect-eval robustness``: the evaluation over stress profiles x seeds."""
 
 from __future__ import annotations
 
@@ -49,14 +49,9 @@ def command(protocol: str, n_seeds: int, seed_list: str | None, profiles: str | 
             out_dir: Path, force: bool, quiet: bool) -> None:
     """Simulate every stress profile x seed, evaluate Fusion H, !H and the best of ours in the
     body and the world frame, and write robustness.csv / .md / .pdf into --out."""
-    from kinect_eval.io.robustness_outputs import check_out_dir, write_outputs
-    from kinect_eval.robustness import (
-        DEFAULT_SEEDS,
-        RobustnessOptions,
-        describe,
-        markdown_table,
-        run_matrix,
-    )
+    from kinect_eval.evaluation.robustness import DEFAULT_SEEDS, describe, markdown_table
+    from kinect_eval.pipeline.robustness import RobustnessOptions, run_matrix
+    from kinect_eval.report.robustness_outputs import check_out_dir, write_outputs
 
     if seed_list is not None:
         try:

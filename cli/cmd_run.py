@@ -9,7 +9,7 @@ from typing import Any
 
 import click
 
-from kinect_eval.pipeline import RunOptions, default_jobs, run_session
+from kinect_eval.pipeline.run import RunOptions, default_jobs, run_session
 from kinect_eval.results import CALIBRATIONS
 
 __all__ = ["Progress", "command", "parse_placements", "parse_variants"]

@@ -22,8 +22,8 @@ def command(session_dir: Path, verbose: bool) -> None:
     (Kinect 2) or confidence (Azure). Lists every problem found, not only the first, and exits
     non-zero when there is any.
     """
-    from kinect_eval.io.manifest import load_session
-    from kinect_eval.validate import validate_session
+    from kinect_eval.session.manifest_file import load_session
+    from kinect_eval.session.validate import validate_session
 
     session = load_session(session_dir)
     report = validate_session(session)

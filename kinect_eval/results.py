@@ -40,7 +40,7 @@ class RunOptions:
     frame : ``"body"`` (paper §2.4) or ``"world"`` (cameras registered to the mocap frame).
     jobs : worker processes (None: the cores this process may use, :func:`default_jobs`);
         the work is spread at the grain of one fusion variant of one trial.
-    variants : fusion variants to run; None = :data:`kinect_eval.fusion.DEFAULT_VARIANTS`.
+    variants : fusion variants to run; None = :data:`kinect_eval.fusion.engine.DEFAULT_VARIANTS`.
     placements_deg : placements of the cameras fused per sensor model; None = the protocol's
         ``[fusion].placements_deg`` (the paper's −80° and +80°).
     hip_method : ``"bell"`` (the paper's) or ``"harrington"``.
@@ -53,7 +53,7 @@ class RunOptions:
         paper) or ``"mocap"`` (each camera registered to the mocap reference, the
         transforms composed).
     on_untrusted : what to do with an untrustworthy estimated clock offset, ``"use"`` or
-        ``"stop"`` (:mod:`kinect_eval.clocks`); None = the protocol's
+        ``"stop"`` (:mod:`kinect_eval.alignment.clocks`); None = the protocol's
         ``[alignment].on_untrusted`` (default ``"use"``).
     """
 
@@ -82,7 +82,8 @@ class CameraEval:
     offset_quality: float
     offset_trusted: bool
     n_frames: int
-    offset_info: dict[str, Any] = field(default_factory=dict)  # kinect_eval.clocks.ClockOffset
+    #: kinect_eval.alignment.clocks.ClockOffset as a dict
+    offset_info: dict[str, Any] = field(default_factory=dict)
     #: joint errors in both evaluation frames, {"body": (N, 15), "world": (N, 15)}
     joint_err_by_frame: dict[str, np.ndarray] = field(default_factory=dict)
 
@@ -108,7 +109,7 @@ class FusedEval:
     swaps: dict[str, dict[str, int]] = field(default_factory=dict)
     #: the fused skeleton's own registration to the mocap on this trial (in sample):
     #: ``(R, t, points_used)``, ``p_mocap = R p_common + t``; the world frame scores it with
-    #: the other trials' (:func:`kinect_eval.trial.score_fused_world`)
+    #: the other trials' (:func:`kinect_eval.pipeline.trial.score_fused_world`)
     own_registration: tuple[np.ndarray, np.ndarray, float] | None = None
     #: until scored in the world frame: ``(N, J, 3)`` fused joint centres in the common
     #: frame and ``(N, K, 3)`` the reference at the same instants (``reference_names``),

@@ -44,7 +44,7 @@ UNIFORM_FUSION = {
 def uniform():
     """``uniform(**overrides) -> FusionConfig``: :data:`UNIFORM_FUSION` with ``[fusion]``
     keys overridden (parsed by ``FusionConfig.from_mapping``, as a protocol's would be)."""
-    from kinect_eval.fusion import FusionConfig
+    from kinect_eval.fusion.engine import FusionConfig
 
     def make(**over):
         return FusionConfig.from_mapping({**UNIFORM_FUSION, **over})

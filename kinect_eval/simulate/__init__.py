@@ -7,7 +7,7 @@ temporary folder, ``simulate_cohort(out_dir, n_subjects, ...)`` a cohort of them
 :mod:`kinect_eval.simulate.api` and ``docs/simulation.md``). Modules: :mod:`.anthropometry`
 (the subject), :mod:`.truth` (skeleton and motion), :mod:`.markers`, :mod:`.sensors`,
 :mod:`.protocol`, :mod:`.recordings` (in-memory simulation; the files are written by
-:mod:`kinect_eval.io.session_writer`),
+:mod:`kinect_eval.simulate.writer`),
 :mod:`.fit` (fitting the sensor models to the paper's raw columns), :mod:`.profiles` (stress
 profiles: overrides of a protocol, ``protocols/stress/*.toml``).
 """

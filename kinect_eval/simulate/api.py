@@ -12,9 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
-from kinect_eval.io.protocol import load_simulation_protocol
-from kinect_eval.io.session_writer import prepare_output, write_session
+from kinect_eval.simulate.protocol import load_simulation_protocol
 from kinect_eval.simulate.recordings import simulate_arrays
+from kinect_eval.simulate.writer import prepare_output, write_session
 
 __all__ = ["MAX_COHORT_SUBJECTS", "STATURE_BY_SEX_M", "SimulatedCohort", "SimulatedSession",
            "cohort_subject", "simulate_cohort", "simulate_session", "temporary_session"]
@@ -163,7 +163,7 @@ def simulate_cohort(
     all; a non-empty ``out_dir`` is refused unless ``force``."""
     from kinect_eval.errors import KinectEvalError
     from kinect_eval.io.atomic import staged_folder, write_text
-    from kinect_eval.io.cohort import COHORT_NAME, dump_cohort
+    from kinect_eval.session.cohort_file import COHORT_NAME, dump_cohort
 
     if not 1 <= n_subjects <= MAX_COHORT_SUBJECTS:
         raise KinectEvalError(f"--subjects must be between 1 and {MAX_COHORT_SUBJECTS}, "

@@ -9,7 +9,8 @@ Targets (``protocols/published/<name>.toml``):
 * Table 3 raw (pooled over placements), per sensor model and segment: mean and SD of the
   absolute segment-length error.
 
-Error definition = the pipeline's (:mod:`kinect_eval.evaluate`): each camera frame against the
+Error definition = the pipeline's (:mod:`kinect_eval.evaluation.evaluate`): each camera frame
+against the
 truth at the same instant, both in their own body frame, Euclidean distance; mean ± SD over all
 frames of all trials. Parameters per cell: a magnitude ``A`` and a shape ``u``: bias
 ``A cos(u pi/2)``, slow SD per axis ``A sin(u pi/2) / sqrt(3)`` for ``u <= 1``, and for
@@ -31,12 +32,20 @@ from collections.abc import Callable, Mapping
 
 import numpy as np
 
-from kinect_eval.evaluate import joint_errors_m, segment_errors_m, summarise_columns, total_row
+from kinect_eval.evaluation.evaluate import (
+    joint_errors_m,
+    segment_errors_m,
+    summarise_columns,
+    total_row,
+)
+from kinect_eval.evaluation.published import Published, load_published
 from kinect_eval.io.atomic import write_text
-from kinect_eval.io.protocol import load_simulation_protocol
-from kinect_eval.io.published import Published, load_published
 from kinect_eval.joints import RETAINED_JOINTS, SEGMENTS, JointLayout
-from kinect_eval.simulate.protocol import SimulationProtocol, placement_key
+from kinect_eval.simulate.protocol import (
+    SimulationProtocol,
+    load_simulation_protocol,
+    placement_key,
+)
 from kinect_eval.simulate.recordings import SessionArrays, simulate_arrays
 from kinect_eval.simulate.truth import TRUTH_JOINTS
 

@@ -1,6 +1,6 @@
 """Skin markers placed on the true skeleton by inverting the reference rules.
 
-Each anatomical marker is placed so that the reference rules of :mod:`kinect_eval.reference`
+Each anatomical marker is placed so that the reference rules of :mod:`kinect_eval.reference.centres`
 (Bell hip, Rab shoulder, medial/lateral midpoints, C7/CLAV neck, mean of the head markers,
 TOE = foot) give back the true joint centre exactly; then a soft-tissue artefact is added
 (a smooth low-pass random displacement of a few mm plus a slide proportional to the flexion
@@ -23,7 +23,8 @@ from kinect_eval.simulate.truth import Pose, apply
 __all__ = ["BELL_1990", "MarkerModel", "RAB_2002_FRACTION", "simulate_markers"]
 
 # The published rules the simulator inverts to place markers, typed here from the publications
-# and NOT imported from kinect_eval.reference: tests/simulate/test_markers.py then checks the
+# and NOT imported from kinect_eval.reference.centres: tests/simulate/test_markers.py then checks
+# the
 # reference's rules against the literature (a wrong coefficient there fails the test).
 #: Bell, Pedersen & Brand (1990), J Biomech 23(6):617-621, as in Plug-in Gait: from the
 #: mid-ASIS point, the hip centre is 19 % posterior, 30 % inferior and 36 % lateral of the

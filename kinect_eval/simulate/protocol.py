@@ -6,6 +6,7 @@ Millimetres in the file become metres here. A missing or malformed key raises
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -14,13 +15,16 @@ from typing import Any
 import numpy as np
 
 from kinect_eval.errors import KinectEvalError, ManifestError
+from kinect_eval.io.resources import load_layout
 from kinect_eval.joints import RETAINED_JOINTS, SEGMENTS, JointLayout
-from kinect_eval.reference import MarkerSet
+from kinect_eval.reference.centres import MarkerSet
+from kinect_eval.reference.markersets import load_marker_set
+from kinect_eval.session.protocol_file import read_protocol_table
 from kinect_eval.simulate.markers import MarkerModel
 
 __all__ = ["BIAS_FRAMES", "DEFAULT_JOINT_ERROR", "DEFAULT_LENGTH_ERROR", "PLACEMENT_COLUMNS",
     "SensorModel", "SensorSpec", "SimulationProtocol", "TaskSpec", "parse_protocol",
-    "placement_key"]
+    "load_simulation_protocol", "placement_key"]
 
 #: placement column of the published tables for a placement in degrees
 PLACEMENT_COLUMNS = {0: "raw_0", -80: "raw_m80", 80: "raw_p80"}
@@ -155,7 +159,7 @@ class SimulationProtocol:
     #: the parsed (merged) TOML table this protocol was read from
     table: Mapping[str, Any] = field(default_factory=dict)
     #: the marker set named by ``marker_set`` and each sensor model's joint layout, resolved
-    #: by :func:`kinect_eval.io.protocol.load_simulation_protocol` (the simulator reads no file)
+    #: by :func:`load_simulation_protocol` (the simulator reads no file)
     marker_set_def: MarkerSet | None = None
     layouts: Mapping[str, JointLayout] = field(default_factory=dict)
 
@@ -320,3 +324,17 @@ def parse_protocol(path: Path, d: Mapping[str, Any]) -> SimulationProtocol:
             raise ManifestError(f"{path}: sensor {s.id!r} uses model {s.model!r}, which has no "
                                 f"[sensor_models.{s.model}] table")
     return proto
+
+
+def load_simulation_protocol(name_or_path: str | Path, profile: str | Path | None = None
+                             ) -> SimulationProtocol:
+    """The simulator's view of a protocol (by shipped name or path; ``profile`` merges a stress
+    profile's overrides in, and the name becomes ``<name>+<profile>``), with its marker set and
+    every sensor model's joint layout read, so the simulation itself reads no file."""
+    path, d = read_protocol_table(name_or_path, profile)
+    proto = parse_protocol(path, d)
+    layouts = {name: load_layout(m.layout) for name, m in proto.models.items()}
+    return dataclasses.replace(proto, marker_set_def=load_marker_set(proto.marker_set),
+                               layouts=layouts)
+
+

@@ -5,7 +5,7 @@ import re
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from kinect_eval.calibration import apply_transform, invert_transform
+from kinect_eval.alignment.calibration import apply_transform, invert_transform
 from kinect_eval.cli.main import main
 from kinect_eval.io.azure import load_azure_csv, write_azure_csv
 from kinect_eval.io.kinect2_csv import write_kinect2_csv
@@ -116,7 +116,7 @@ def test_missing_file(tmp_path, capsys):
 def _second_view(rec, rng, offset_s, phase_s, noise_m=0.01):
     """The real recording seen by a second camera: rotated and translated (R_TRUE, T_TRUE),
     sampling ``phase_s`` after A (linear interpolation of A), on a clock ``offset_s`` ahead."""
-    from kinect_eval.timealign import interpolate
+    from kinect_eval.alignment.timealign import interpolate
 
     tb = rec.time_s[:-1] + phase_s
     pb = apply_transform(interpolate(rec.time_s, rec.positions_m, tb),
@@ -152,10 +152,10 @@ def test_estimates_prints_and_writes_the_offset(real_data, tmp_path, capsys, rng
 
 
 def test_interpolation_beats_nearest_frames_for_a_sub_frame_offset(real_data, rng):
-    """Issue 16: with nearest-frame matching a half-frame shift changes only the pairing.
+    """With nearest-frame matching a half-frame shift changes only the pairing.
     Interpolating B at A's frames with the true offset brings the residual down to the noise;
     nearest frames cannot."""
-    from kinect_eval.calibration import calibrate_skeletons
+    from kinect_eval.alignment.calibration import calibrate_skeletons
 
     rec = load_azure_csv(real_data / "pymocapviewer" / "azure_positions.csv")
     b = _second_view(rec, rng, 0.25, 1 / 60, noise_m=0.002)

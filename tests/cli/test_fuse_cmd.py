@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from kinect_eval.calibration import apply_transform, invert_transform
+from kinect_eval.alignment.calibration import apply_transform, invert_transform
 from kinect_eval.cli.main import main
 
 REAL = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "real"
@@ -27,8 +27,8 @@ def _two_views(tmp_path: Path, n_frames: int = 240, offset_s: float = 0.4137,
     (R, t), as in docs/calibration.md: B samples 13 ms after A (linear interpolation of A),
     its clock runs ``offset_s`` ahead, 10 mm Gaussian noise per coordinate and 5 % of joints
     off by 0.25 m (std)."""
+    from kinect_eval.alignment.timealign import interpolate
     from kinect_eval.io.azure import load_azure_csv, write_azure_csv
-    from kinect_eval.timealign import interpolate
 
     a = load_azure_csv(AZURE)
     a = dataclasses.replace(a, time_s=a.time_s[:n_frames], positions_m=a.positions_m[:n_frames],
@@ -68,8 +68,8 @@ def test_fuse_with_calibration_lands_on_camera_a(tmp_path, capsys):
     assert code == 0, io.err
     assert "residual" in io.out and "warning" not in io.err
     fused = read_joint_centres_csv(out)
+    from kinect_eval.alignment.timealign import match_frames
     from kinect_eval.io.detect import load_skeleton
-    from kinect_eval.timealign import match_frames
 
     a = load_skeleton(fa)  # as the command read it
     pelvis_a = a.canonical(["spine_base"])[:, 0]

@@ -1,4 +1,4 @@
-"""`kinect-eval init` proposes sync groups from the recordings' time stamps (issue 16)."""
+"""`kinect-eval init` proposes sync groups from the recordings' time stamps."""
 
 from __future__ import annotations
 
@@ -11,8 +11,8 @@ from kinect_eval.cli.main import main
 from kinect_eval.io.azure import write_azure_json
 from kinect_eval.io.c3d import write_c3d
 from kinect_eval.io.resources import load_layout
-from kinect_eval.propose import propose_sync_groups
 from kinect_eval.recordings import SkeletonRecording
+from kinect_eval.session.propose import propose_sync_groups
 
 
 def _azure(path: Path, t: np.ndarray, rng: np.random.Generator) -> None:

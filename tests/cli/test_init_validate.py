@@ -7,10 +7,10 @@ import tomllib
 from pathlib import Path
 
 from kinect_eval.cli.main import main
-from kinect_eval.io.manifest import load_session
+from kinect_eval.session.manifest_file import load_session
 
 _spec = importlib.util.spec_from_file_location(
-    "_validate_helpers", Path(__file__).resolve().parents[1] / "test_validate.py")
+    "_validate_helpers", Path(__file__).resolve().parents[1] / "session" / "test_validate.py")
 assert _spec is not None and _spec.loader is not None
 tv = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(tv)

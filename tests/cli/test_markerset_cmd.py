@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 
 from kinect_eval.cli.main import main
-from kinect_eval.io.markersets import known_marker_sets, load_marker_set
-from kinect_eval.markerset_suggest import suggest_marker_set
+from kinect_eval.reference.markersets import known_marker_sets, load_marker_set
+from kinect_eval.reference.suggest import suggest_marker_set
 
 
 def test_isb_labels_with_a_typo_and_a_missing_marker(tmp_path: Path) -> None:
@@ -33,7 +33,7 @@ def test_isb_labels_with_a_typo_and_a_missing_marker(tmp_path: Path) -> None:
 
 def test_suggest_on_a_real_sacrum_file(real_data: Path, tmp_path: Path, capsys) -> None:
     from kinect_eval.io.c3d import load_c3d
-    from kinect_eval.reference import reference_joint_centres
+    from kinect_eval.reference.centres import reference_joint_centres
 
     c3d = real_data / "gaitalytics" / "test_small.c3d"
     out = tmp_path / "lab.toml"

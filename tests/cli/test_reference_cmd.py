@@ -3,10 +3,10 @@ import pandas as pd
 import pytest
 
 from kinect_eval.cli.main import main
-from kinect_eval.io.markersets import load_marker_set
 from kinect_eval.io.tables import read_joint_centres_csv, read_segment_lengths_csv
 from kinect_eval.recordings import MarkerRecording
-from kinect_eval.reference import REFERENCE_JOINTS, reference_joint_centres
+from kinect_eval.reference.centres import REFERENCE_JOINTS, reference_joint_centres
+from kinect_eval.reference.markersets import load_marker_set
 
 RATE = 100.0
 

@@ -1,4 +1,4 @@
-"""Issue 11 through the CLI: bad output folders fail before any work, run-stage errors name the
+"""Bad input through the CLI: bad output folders fail before any work, run-stage errors name the
 trial, the sensor and the file, `run .` works, a non-UTF-8 manifest is one line."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import pytest
 from kinect_eval.cli.main import main
 
 _spec = importlib.util.spec_from_file_location(
-    "_validate_helpers_run", Path(__file__).resolve().parents[1] / "test_validate.py")
+    "_validate_helpers_run", Path(__file__).resolve().parents[1] / "session" / "test_validate.py")
 assert _spec is not None and _spec.loader is not None
 tv = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(tv)
@@ -20,7 +20,7 @@ _spec.loader.exec_module(tv)
 
 def _no_work(monkeypatch):
     """Fail the test if the run gets as far as validating the session (the long work)."""
-    import kinect_eval.pipeline as pl
+    import kinect_eval.pipeline.run as pl
 
     def boom(*a, **k):
         raise AssertionError("the output location was not checked before the work")

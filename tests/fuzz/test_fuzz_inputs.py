@@ -1,4 +1,4 @@
-"""Issue 11 fuzz suite: generated malformed and valid-but-unusual inputs through the CLI.
+"""Fuzz suite: generated malformed and valid-but-unusual inputs through the CLI.
 
 Deterministic (hypothesis ``derandomize=True``, no example database). For every case:
 no traceback (any exception but the CLI's own handling fails the test), a non-zero exit with
@@ -324,7 +324,7 @@ def test_fuzz_azure_json(kind: str, path: list[int], value: object, cut: int) ->
 
 # --------------------------------------------------------------------------- manifest
 _spec = importlib.util.spec_from_file_location(
-    "_fuzz_validate_helpers", Path(__file__).resolve().parents[1] / "test_validate.py")
+    "_fuzz_validate_helpers", Path(__file__).resolve().parents[1] / "session" / "test_validate.py")
 assert _spec is not None and _spec.loader is not None
 _tv = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(_tv)
@@ -376,7 +376,7 @@ OUT_KINDS = ["file", "under_file", "long", "sys", "proc", "full", "inside", "dan
 @fuzz(20)
 @given(kind=st.sampled_from(OUT_KINDS), depth=st.integers(0, 3))
 def test_fuzz_output_folder(kind: str, depth: int) -> None:
-    import kinect_eval.pipeline as pl
+    import kinect_eval.pipeline.run as pl
     from kinect_eval.errors import KinectEvalError
 
     class Reached(KinectEvalError):

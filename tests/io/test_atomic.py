@@ -25,7 +25,7 @@ def test_failure_leaves_nothing(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["out.txt"]
 
 
-# --------------------------------------------------------------------------- issue 11 item 2
+# --------------------------------------------------------------------------- output folders
 from kinect_eval.errors import OutputError  # noqa: E402
 from kinect_eval.io.atomic import check_output_location, resolve_output_dir  # noqa: E402
 

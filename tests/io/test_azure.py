@@ -123,7 +123,7 @@ def test_json_round_trip_two_bodies(tmp_path: Path, rng: np.random.Generator) ->
 
 def test_json_frames_parsed_one_by_one_as_json_loads_would(
         tmp_path: Path, rng: np.random.Generator, monkeypatch: pytest.MonkeyPatch) -> None:
-    """The frames parsed and compacted one by one (issue 15: a long file's parsed objects
+    """The frames parsed and compacted one by one (a long file's parsed objects
     never all exist) give the recording json.loads of the whole file gives; an odd document
     (nulls, booleans, pretty-printed, trailing data) gives the same result or error."""
     from kinect_eval.io import azure

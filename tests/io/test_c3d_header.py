@@ -1,4 +1,4 @@
-"""Issue 11 item 6: the raw C3D header is read and compared with the POINT parameters.
+"""The raw C3D header is read and compared with the POINT parameters.
 
 The byte offsets here are written from the C3D specification (header words, parameter
 records), not taken from the loader: a parameter record is ``name length, group id, name,

@@ -1,4 +1,4 @@
-"""Issue 11: inputs that used to give a traceback, a hang or a silent absurd value.
+"""Inputs that used to give a traceback, a hang or a silent absurd value.
 
 Each test names the issue item it covers. Every rejection must be one line naming the file.
 """

@@ -10,11 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from kinect_eval.bodyframe import to_body_frame
-from kinect_eval.io.protocol import load_simulation_protocol
-from kinect_eval.io.published import load_published
+from kinect_eval.evaluation.published import load_published
 from kinect_eval.joints import RETAINED_JOINTS, SEGMENTS
+from kinect_eval.reference.bodyframe import to_body_frame
 from kinect_eval.simulate import fit as F
+from kinect_eval.simulate.protocol import load_simulation_protocol
 from kinect_eval.simulate.recordings import simulate_arrays
 from kinect_eval.simulate.truth import TRUTH_JOINTS
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from kinect_eval.io.markersets import load_marker_set
 from kinect_eval.recordings import MarkerRecording
-from kinect_eval.reference import reference_joint_centres
+from kinect_eval.reference.centres import reference_joint_centres
+from kinect_eval.reference.markersets import load_marker_set
 from kinect_eval.simulate.anthropometry import make_subject
 from kinect_eval.simulate.markers import MarkerModel, simulate_markers
 from kinect_eval.simulate.noise import stream

@@ -14,11 +14,11 @@ from kinect_eval.cli.main import main
 from kinect_eval.errors import KinectEvalError, OutputError
 from kinect_eval.io.c3d import load_c3d
 from kinect_eval.io.detect import load_any
-from kinect_eval.io.manifest import load_session
 from kinect_eval.io.tables import read_joint_centres_csv, read_segment_lengths_csv
 from kinect_eval.joints import SEGMENTS
 from kinect_eval.recordings import MarkerRecording, SkeletonRecording
-from kinect_eval.reference import REFERENCE_JOINTS
+from kinect_eval.reference.centres import REFERENCE_JOINTS
+from kinect_eval.session.manifest_file import load_session
 from kinect_eval.simulate import simulate_session
 
 SENSORS = ("k2_0", "k2_m80", "k2_p80", "az_0", "az_m80", "az_p80")

@@ -11,14 +11,13 @@ import pytest
 
 from kinect_eval.io.azure import load_azure_json
 from kinect_eval.io.kinect2_csv import load_kinect2_csv
-from kinect_eval.io.protocol import load_simulation_protocol
-from kinect_eval.io.session_writer import write_session
 from kinect_eval.io.tables import read_joint_centres_csv
 from kinect_eval.segments import segment_lengths
 from kinect_eval.simulate.api import simulate_session
-from kinect_eval.simulate.protocol import SensorSpec
+from kinect_eval.simulate.protocol import SensorSpec, load_simulation_protocol
 from kinect_eval.simulate.recordings import simulate_arrays
 from kinect_eval.simulate.truth import TRUTH_JOINTS
+from kinect_eval.simulate.writer import write_session
 
 NAMES = ("spine_base", "neck", "hip_l", "hip_r", "knee_l", "knee_r", "shoulder_l", "shoulder_r")
 

@@ -1,0 +1,297 @@
+"""Accuracy of a skeleton against the reference: per-frame errors and their summaries.
+
+Pure functions on arrays. Every skeleton (raw camera, fused, reference) goes through the same
+functions: joint-position error is the Euclidean distance to the reference joint centre after
+both skeletons are expressed in their own body frame (paper §2.4, ``frame="body"``) or directly
+in a common frame (``frame="world"``); segment-length error is the absolute difference of the
+segment lengths (:func:`kinect_eval.segments.segment_lengths`).
+
+Summaries follow the paper's tables: a joint's cell is mean ± SD over all evaluated frames of
+all trials; the ``total`` row is the mean over joints of the per-joint means and the mean over
+joints of the per-joint SDs (this reproduces the paper's totals from its per-joint cells, e.g.
+Kinect 3 at 0°: the mean of the 15 per-joint means is 121 mm, as published).
+
+:func:`build_tables` turns a run's trial results into the tidy tables (Tables 2 and 3, the
+improvements, per-trial breakdowns, the long table of lengths behind Fig. 4), and
+:func:`by_task` pools per-trial cells by task with
+:func:`kinect_eval.evaluation.comparison.pool_stats`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from kinect_eval.evaluation.comparison import pool_stats
+from kinect_eval.joints import RETAINED_JOINTS, SEGMENTS
+from kinect_eval.reference.bodyframe import to_body_frame
+from kinect_eval.results import CameraEval, FusedEval, TrialResult
+from kinect_eval.segments import segment_lengths
+
+__all__ = ["SEGMENT_NAMES", "build_tables", "by_task", "group_evaluations", "improvement_pct",
+           "joint_errors_m", "long_lengths", "segment_errors_m", "select",
+           "sensor_model_order", "summarise_columns", "total_row"]
+
+
+def select(positions_m: np.ndarray, names: Sequence[str], wanted: Sequence[str]) -> np.ndarray:
+    """``(N, K, 3)`` columns ``wanted`` of a ``(N, J, 3)`` skeleton; NaN for absent names."""
+    names = list(names)
+    out = np.full((positions_m.shape[0], len(wanted), 3), np.nan)
+    for k, w in enumerate(wanted):
+        if w in names:
+            out[:, k] = positions_m[:, names.index(w)]
+    return out
+
+
+def joint_errors_m(
+    estimate_m: np.ndarray,
+    estimate_names: Sequence[str],
+    reference_m: np.ndarray,
+    reference_names: Sequence[str],
+    *,
+    joints: Sequence[str] = RETAINED_JOINTS,
+    frame: str = "body",
+) -> np.ndarray:
+    """``(N, K)`` Euclidean error (metres) of each joint in ``joints``, frame by frame.
+
+    ``estimate_m`` and ``reference_m`` are ``(N, ., 3)`` on the same time samples. With
+    ``frame="body"`` each is first expressed in its own body frame; with ``"world"`` they must
+    already be in one frame. NaN where either side is missing.
+    """
+    if frame not in ("body", "world"):
+        raise ValueError(f"frame must be 'body' or 'world', not {frame!r}")
+    est = np.asarray(estimate_m, dtype=float)
+    ref = np.asarray(reference_m, dtype=float)
+    if est.shape[0] != ref.shape[0]:
+        raise ValueError(f"estimate has {est.shape[0]} frames, reference {ref.shape[0]}")
+    if frame == "body":
+        est = to_body_frame(est, estimate_names)
+        ref = to_body_frame(ref, reference_names)
+    e = select(est, estimate_names, joints)
+    r = select(ref, reference_names, joints)
+    return np.sqrt(np.sum((e - r) ** 2, axis=2))
+
+
+def segment_errors_m(
+    estimate_m: np.ndarray,
+    estimate_names: Sequence[str],
+    reference_m: np.ndarray,
+    reference_names: Sequence[str],
+) -> tuple[np.ndarray, np.ndarray]:
+    """Segment lengths of the estimate and their absolute errors against the reference.
+
+    Returns ``(lengths_m, abs_errors_m)``, each ``(N, 14)`` in the order of
+    :data:`kinect_eval.joints.SEGMENTS`. Frame-independent.
+    """
+    est = segment_lengths(estimate_m, estimate_names)
+    ref = segment_lengths(reference_m, reference_names)
+    lengths = np.stack([est[s] for s in SEGMENTS], axis=1)
+    ref_l = np.stack([ref[s] for s in SEGMENTS], axis=1)
+    return lengths, np.abs(lengths - ref_l)
+
+
+def summarise_columns(values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-column mean, SD (ddof=0) and count of the finite values of a ``(N, K)`` array."""
+    v = np.asarray(values, dtype=float)
+    finite = np.isfinite(v)
+    n = finite.sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        s = np.where(finite, v, 0.0).sum(axis=0)
+        mean = np.where(n > 0, s / np.maximum(n, 1), np.nan)
+        dev = np.where(finite, v - mean, 0.0)
+        sd = np.where(n > 0, np.sqrt((dev * dev).sum(axis=0) / np.maximum(n, 1)), np.nan)
+    return mean, sd, n
+
+
+def total_row(mean: np.ndarray, sd: np.ndarray) -> tuple[float, float]:
+    """The ``total`` cell: mean of the per-joint means and of the per-joint SDs (NaN skipped)."""
+    m = np.asarray(mean, dtype=float)
+    s = np.asarray(sd, dtype=float)
+    ok = np.isfinite(m) & np.isfinite(s)
+    if not ok.any():
+        return float("nan"), float("nan")
+    return float(m[ok].mean()), float(s[ok].mean())
+
+
+def improvement_pct(raw_total_mm: float, fused_total_mm: float) -> float:
+    """The paper's improvement: ``(raw - fused) / raw * 100``."""
+    return float((raw_total_mm - fused_total_mm) / raw_total_mm * 100.0)
+
+
+# --------------------------------------------------------------------------- run tables
+
+
+SEGMENT_NAMES: tuple[str, ...] = tuple(SEGMENTS)
+
+
+def _rows(
+    base: dict[str, Any], values_m: np.ndarray, labels: Sequence[str], key: str,
+    extra_sd_m: np.ndarray | None = None,
+) -> list[dict[str, Any]]:
+    # per-frame errors may be stored as float32; the statistics are accumulated in float64
+    mean, sd, n = summarise_columns(np.asarray(values_m, dtype=float) * 1000.0)
+    rows = []
+    for k, lab in enumerate(labels):
+        row = {**base, key: lab, "mean_mm": mean[k], "sd_mm": sd[k], "n_frames": int(n[k])}
+        if extra_sd_m is not None:
+            row["length_sd_mm"] = extra_sd_m[k] * 1000.0
+        rows.append(row)
+    tm, ts = total_row(mean, sd)
+    total = {**base, key: "total", "mean_mm": tm, "sd_mm": ts,
+             "n_frames": int(values_m.shape[0])}
+    if extra_sd_m is not None:
+        total["length_sd_mm"] = float(np.nanmean(extra_sd_m)) * 1000.0
+    rows.append(total)
+    return rows
+
+
+def _length_sd(lengths_m: np.ndarray) -> np.ndarray:
+    return summarise_columns(np.asarray(lengths_m, dtype=float))[1]
+
+
+def _raw_base(sensor_model: str, placement: float) -> dict[str, Any]:
+    return {"sensor_model": sensor_model, "source": "raw", "placement_deg": placement,
+            "variant": ""}
+
+
+def _fused_base(sensor_model: str, variant: str) -> dict[str, Any]:
+    return {"sensor_model": sensor_model, "source": "fusion", "placement_deg": np.nan,
+            "variant": variant}
+
+
+def group_evaluations(trials: Sequence[TrialResult]
+                      ) -> tuple[dict[tuple[str, float], list[CameraEval]],
+                                 dict[tuple[str, str], list[FusedEval]]]:
+    """The trials' raw cameras by (sensor model, placement) and fused variants by (sensor
+    model, variant), in trial order."""
+    raw: dict[tuple[str, float], list[CameraEval]] = {}
+    fus: dict[tuple[str, str], list[FusedEval]] = {}
+    for t in trials:
+        for c in t.cameras:
+            raw.setdefault((c.sensor_model, c.placement_deg), []).append(c)
+        for f in t.fused:
+            fus.setdefault((f.sensor_model, f.variant), []).append(f)
+    return raw, fus
+
+
+def sensor_model_order(sensor_model: str) -> int:
+    return 0 if sensor_model == "kinect2" else 1
+
+
+def _cells(base: dict[str, Any], evals: Sequence[CameraEval | FusedEval],
+           t2: list[dict[str, Any]] | None, t3: list[dict[str, Any]]) -> None:
+    """Append the Table 2 (when ``t2`` is given) and Table 3 rows of ``evals`` pooled."""
+    if t2 is not None:
+        err = np.concatenate([e.joint_err_m for e in evals])
+        t2 += _rows(base, err, RETAINED_JOINTS, "joint")
+    seg = np.concatenate([e.seg_err_m for e in evals])
+    lengths = np.concatenate([e.seg_len_m for e in evals])
+    t3 += _rows(base, seg, SEGMENT_NAMES, "segment", _length_sd(lengths))
+
+
+def build_tables(trials: Sequence[TrialResult]) -> dict[str, pd.DataFrame]:
+    """Tables 2 and 3, improvements and the per-trial breakdowns from trial results."""
+    raw, fus = group_evaluations(trials)
+    t2: list[dict[str, Any]] = []
+    t3: list[dict[str, Any]] = []
+    for (model, placement), cams in sorted(
+            raw.items(), key=lambda kv: (sensor_model_order(kv[0][0]), kv[0][1])):
+        _cells(_raw_base(model, placement), cams, t2, t3)
+    # Paper Table 3 pools raw data "independently of the placement".
+    for model in sorted({m for m, _ in raw}, key=sensor_model_order):
+        cams = [c for (m, _), cs in raw.items() if m == model for c in cs]
+        _cells({**_raw_base(model, np.nan), "variant": "all"}, cams, None, t3)
+    for (model, variant), fs in sorted(fus.items(), key=lambda kv: sensor_model_order(kv[0][0])):
+        _cells(_fused_base(model, variant), fs, t2, t3)
+    table2 = pd.DataFrame(t2)
+    table3 = pd.DataFrame(t3)
+
+    # the paper's improvements: each fusion variant against each raw camera it fused
+    fused_placements: dict[str, set[float]] = {}
+    for t in trials:
+        placement_of = {c.sensor_id: c.placement_deg for c in t.cameras}
+        for f in t.fused:
+            fused_placements.setdefault(f.sensor_model, set()).update(
+                placement_of[s] for s in f.sensors)
+    imp: list[dict[str, Any]] = []
+    totals = table2[table2["joint"] == "total"]
+    for _, frow in totals[totals["source"] == "fusion"].iterrows():
+        sides = fused_placements.get(frow["sensor_model"], set())
+        raws = totals[(totals["source"] == "raw")
+                      & (totals["sensor_model"] == frow["sensor_model"])
+                      & totals["placement_deg"].isin(sides)]
+        for _, r in raws.iterrows():
+            imp.append({
+                "sensor_model": frow["sensor_model"], "variant": frow["variant"],
+                "placement_deg": r["placement_deg"], "raw_total_mm": r["mean_mm"],
+                "fused_total_mm": frow["mean_mm"],
+                "improvement_pct": improvement_pct(r["mean_mm"], frow["mean_mm"]),
+            })
+    improvements = pd.DataFrame(imp, columns=["sensor_model", "variant", "placement_deg",
+                                              "raw_total_mm", "fused_total_mm",
+                                              "improvement_pct"])
+
+    by2: list[dict[str, Any]] = []
+    by3: list[dict[str, Any]] = []
+    for t in trials:
+        tb = {"trial": t.trial_id, "task": t.task}
+        for c in t.cameras:
+            _cells({**tb, **_raw_base(c.sensor_model, c.placement_deg)}, [c], by2, by3)
+        for f in t.fused:
+            _cells({**tb, **_fused_base(f.sensor_model, f.variant)}, [f], by2, by3)
+
+    parts = [(model, "raw", c.seg_len_m) for (model, _), cams in raw.items() for c in cams]
+    parts += [(model, variant, f.seg_len_m) for (model, variant), fs in fus.items() for f in fs]
+    parts += [("mocap", "reference", t.reference_seg_len_m) for t in trials
+              if t.reference_seg_len_m is not None]
+    return {"table2": table2, "table3": table3, "improvements": improvements,
+            "table2_by_trial": pd.DataFrame(by2), "table3_by_trial": pd.DataFrame(by3),
+            "lengths": long_lengths(parts)}
+
+
+def long_lengths(parts: Sequence[tuple[str, str, np.ndarray]]) -> pd.DataFrame:
+    """The long table of segment lengths behind Fig. 4: one row per finite sample of each
+    ``(sensor_model, series, (N, 14) lengths in SEGMENTS order)``, columns ``sensor_model,
+    series, segment`` (categorical: a long recording has millions of rows) and ``length_m``
+    (metres, float32: its samples are only drawn, as Fig. 4's boxes, and float32 holds a
+    length to 0.1 µm)."""
+    models = list(dict.fromkeys(m for m, _, _ in parts))
+    series = list(dict.fromkeys(s for _, s, _ in parts))
+    codes: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+    for m, s, lengths_m in parts:
+        n = lengths_m.shape[0]
+        flat = np.asarray(lengths_m, dtype=np.float32).reshape(-1)
+        keep = np.isfinite(flat)
+        seg = np.tile(np.arange(len(SEGMENT_NAMES), dtype=np.int16), n)[keep]
+        codes.append((np.full(seg.size, models.index(m), np.int16),
+                      np.full(seg.size, series.index(s), np.int16), seg, flat[keep]))
+    if not codes:
+        return pd.DataFrame(columns=["sensor_model", "series", "segment", "length_m"])
+
+    def cat(k: int, names: Sequence[str]) -> pd.Categorical:
+        dtype = pd.CategoricalDtype(categories=list(names))
+        return pd.Categorical.from_codes(np.concatenate([c[k] for c in codes]).astype(np.int64),
+                                         dtype=dtype)
+
+    return pd.DataFrame({"sensor_model": cat(0, models), "series": cat(1, series),
+                         "segment": cat(2, SEGMENT_NAMES),
+                         "length_m": np.concatenate([c[3] for c in codes])})
+
+
+def by_task(table_by_trial: pd.DataFrame, key: str) -> pd.DataFrame:
+    """Per-task breakdown: the per-trial cells of each task pooled, weighted by their frame
+    counts (:func:`kinect_eval.evaluation.comparison.pool_stats`: frame-weighted mean, SD by the
+    law of
+    total variance)."""
+    if table_by_trial.empty:
+        return table_by_trial
+    cols = ["task", "sensor_model", "source", "placement_deg", "variant", key]
+    rows = []
+    for keys, g in table_by_trial.groupby(cols, sort=False, dropna=False):
+        mean, sd, n = pool_stats(zip(g["mean_mm"], g["sd_mm"], g["n_frames"].clip(lower=0),
+                                     strict=True))
+        rows.append((*keys, mean, sd, int(n)))
+    return pd.DataFrame(rows, columns=[*cols, "mean_mm", "sd_mm", "n_frames"])

@@ -1,0 +1,60 @@
+"""Writing the robustness matrix (``kinect-eval robustness --out DIR``), whole or not at all."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict
+from pathlib import Path
+
+from kinect_eval.errors import OutputError
+from kinect_eval.evaluation.robustness import (
+    RobustnessResult,
+    cell_verdicts,
+    describe,
+    failing_cells,
+    markdown_table,
+    verdict_lines,
+)
+from kinect_eval.io.atomic import staged_folder
+
+__all__ = ["check_out_dir", "write_outputs"]
+
+
+def check_out_dir(out_dir: Path, force: bool) -> None:
+    if out_dir.exists() and not out_dir.is_dir():
+        raise OutputError(f"{out_dir}: exists and is not a folder")
+    if out_dir.is_dir() and any(out_dir.iterdir()) and not force:
+        raise OutputError(f"{out_dir}: folder exists and is not empty (use --force to replace "
+                          "its contents)")
+
+
+def write_outputs(result: RobustnessResult, out_dir: str | Path, *, force: bool = False
+                  ) -> Path:
+    """``robustness.csv`` (the matrix), ``robustness_by_seed.csv``, ``robustness.md``,
+    ``robustness.pdf`` and ``robustness.json`` (options, variants, wall times), staged in a
+    hidden folder and renamed onto ``out_dir``: written whole or not at all."""
+    from kinect_eval.report import figures as report
+    out = Path(out_dir)
+    check_out_dir(out, force)
+    with staged_folder(out) as stage:
+        result.table.to_csv(stage / "robustness.csv", index=False, float_format="%.3f")
+        result.by_seed.to_csv(stage / "robustness_by_seed.csv", index=False,
+                              float_format="%.3f")
+        head = describe(result)
+        (stage / "robustness.md").write_text(
+            "# Robustness matrix\n\n" + "\n".join(f"- {h}" for h in head) + "\n\n"
+            + markdown_table(result.table) + "\n## Cells that do not beat both side cameras\n\n"
+            + "\n".join(verdict_lines(result.table)) + "\n", encoding="utf-8")
+        cell_verdicts(result.table).to_csv(stage / "robustness_verdicts.csv", index=False,
+                                           float_format="%.3f")
+        report.write_robustness_pdf(stage / "robustness.pdf", result.table, title_lines=head)
+        meta = {"options": {k: (list(v) if isinstance(v, tuple) else v)
+                            for k, v in asdict(result.options).items()},
+                "variants": list(result.variants), "profiles": list(result.profiles),
+                "elapsed_s": result.elapsed_s, "cell_seconds": result.cell_seconds,
+                "failing_cells": int(len(failing_cells(result.table))),
+                "verdicts": {str(k): int(n) for k, n in
+                             cell_verdicts(result.table)["verdict"].value_counts().items()}}
+        (stage / "robustness.json").write_text(json.dumps(meta, indent=2, sort_keys=True),
+                                               encoding="utf-8")
+    return out
