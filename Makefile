@@ -51,7 +51,7 @@ constraints: $(STAMP)
 
 JOBS ?= 2
 robustness: $(STAMP)
-	$(BIN)/python -m kinect_eval.cli.main robustness --protocol colombel2020 --seeds 5 --jobs $(JOBS) --out reports/robustness --force
+	$(BIN)/python -m kinect_eval.cli.main robustness --protocol colombel2020 --seeds 5 --baseline-seeds 20 --jobs $(JOBS) --out reports/robustness --force
 
 # A 12-subject simulated cohort, evaluated with the between-subject statistics (docs/cohort.md).
 # Short trials by default (2 repetitions of each of the 4 tasks instead of the protocol's 10) so

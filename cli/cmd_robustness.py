@@ -40,17 +40,21 @@ def _names(value: str | None) -> tuple[str, ...] | None:
                    "offsets are given, so the matrix measures the fusion).")
 @click.option("--jobs", type=click.IntRange(min=1), default=1, show_default=True,
               help="Cells (profile, seed) evaluated in parallel processes.")
+@click.option("--baseline-seeds", type=click.IntRange(min=0), default=0, show_default=True,
+              help="Also run the shipped protocol alone on this many matrix seeds and "
+                   "summarise each fusion's improvement over each side camera "
+                   "(baseline_summary.csv, a section of robustness.md).")
 @click.option("--out", "out_dir", type=click.Path(path_type=Path),
               default=Path("reports/robustness"), show_default=True)
 @click.option("--force", is_flag=True, help="Replace a non-empty --out folder.")
 @click.option("--quiet", is_flag=True)
 def command(protocol: str, n_seeds: int, seed_list: str | None, profiles: str | None,
             variants: str | None, repetitions: int, estimate_offsets: bool, jobs: int,
-            out_dir: Path, force: bool, quiet: bool) -> None:
+            baseline_seeds: int, out_dir: Path, force: bool, quiet: bool) -> None:
     """Simulate every stress profile x seed, evaluate Fusion H, !H and the best of ours in the
     body and the world frame, and write robustness.csv / .md / .pdf into --out."""
     from kinect_eval.evaluation.robustness import DEFAULT_SEEDS, describe, markdown_table
-    from kinect_eval.pipeline.robustness import RobustnessOptions, run_matrix
+    from kinect_eval.pipeline.robustness import RobustnessOptions, run_with_baseline
     from kinect_eval.report.robustness_outputs import check_out_dir, write_outputs
 
     if seed_list is not None:
@@ -66,7 +70,7 @@ def command(protocol: str, n_seeds: int, seed_list: str | None, profiles: str | 
                              true_offsets=not estimate_offsets)
     bars = Progress(not quiet)
     try:
-        result = run_matrix(opts, progress=bars)
+        result = run_with_baseline(opts, baseline_seeds, progress=bars)
     finally:
         bars.close()
     write_outputs(result, out_dir, force=force)

@@ -9,6 +9,7 @@ from typing import Any
 
 import click
 
+from kinect_eval.evaluation.consistency import warning_lines
 from kinect_eval.pipeline.run import RunOptions, default_jobs, run_session
 from kinect_eval.results import CALIBRATIONS
 
@@ -159,6 +160,9 @@ def command(session_dir: Path, out_dir: Path | None, frame: str, jobs: int | Non
                 else f"fusion {r['variant']}")
         click.echo(f"  {r['sensor_model']:13s} {what:22s} {r['mean_mm']:6.1f} ± "
                    f"{r['sd_mm']:5.1f} mm")
+    for line in warning_lines(result.summary.get("consistency", {"band": [0, 0],
+                                                                   "by_variant": []})):
+        click.echo(f"warning: {line}", err=True)
     for trial in result.trials:
         for cam in trial.cameras:
             if cam.offset_source == "not found":

@@ -15,7 +15,8 @@ import pandas as pd
 
 from kinect_eval.evaluation.evaluate import improvement_pct, summarise_columns, total_row
 
-__all__ = ["BASELINE", "COLUMNS", "DEFAULT_SEEDS", "FAR_BETTER_RATIO", "FRAMES",
+__all__ = ["BASELINE", "BASELINE_COLUMNS", "COLUMNS", "baseline_summary", "DEFAULT_SEEDS",
+           "FAR_BETTER_RATIO", "FRAMES",
            "MULTISEED_COLUMNS", "PAPER_EVAL_SEEDS", "PAPER_VARIANTS", "RobustnessOptions",
            "RobustnessResult", "SEED_BASE", "SEED_COLUMNS", "WITHIN_PCT", "cell_verdicts",
            "describe", "failing_cells", "markdown_table", "multiseed", "paper_rows",
@@ -75,6 +76,9 @@ class RobustnessResult:
     profiles: tuple[str, ...]
     elapsed_s: float
     cell_seconds: dict[str, float] = field(default_factory=dict)
+    #: the shipped protocol over many seeds (:func:`baseline_summary`); None if not asked
+    baseline: pd.DataFrame | None = None
+    baseline_seeds: tuple[int, ...] = ()
 
 
 def _totals(err_chunks: Sequence[np.ndarray]) -> float:
@@ -134,6 +138,27 @@ def summarise(by_seed: pd.DataFrame) -> pd.DataFrame:
         })
         out.append(row)
     return pd.DataFrame(out, columns=COLUMNS)
+
+
+BASELINE_COLUMNS = ["sensor_model", "variant", "placement_deg", "frame", "improvement_pct",
+                    "improvement_min_pct", "improvement_max_pct", "n_seeds", "n_negative",
+                    "worst_seed"]
+
+
+def baseline_summary(by_seed: pd.DataFrame) -> pd.DataFrame:
+    """Per sensor model, variant, side camera and frame over the seeds of ``by_seed``: the
+    improvement's mean, min and max, the number of seeds and of seeds where it is negative
+    (the fusion worse than that camera), and the seed of the minimum."""
+    out = []
+    keys = ["sensor_model", "variant", "placement_deg", "frame"]
+    for key, g in by_seed.groupby(keys, sort=False):
+        imp = g["improvement_pct"].to_numpy(dtype=float)
+        out.append({**dict(zip(keys, key, strict=True)), "improvement_pct": float(imp.mean()),
+                    "improvement_min_pct": float(imp.min()),
+                    "improvement_max_pct": float(imp.max()), "n_seeds": int(imp.size),
+                    "n_negative": int(np.sum(imp < 0)),
+                    "worst_seed": int(g["seed"].to_numpy()[int(np.argmin(imp))])})
+    return pd.DataFrame(out, columns=BASELINE_COLUMNS)
 
 
 def failing_cells(table: pd.DataFrame) -> pd.DataFrame:

@@ -5,14 +5,15 @@ scales of ``[fusion.joint_sigma_scale]``) are numbers someone chose. Variant opt
 replaces them by an estimate from the trial itself, frame by frame (causal, so the same code
 runs on line):
 
-* **What is estimated.** For every joint ``j`` and axis ``a`` of the working frame (anterior,
-  superior, right), a scale ``alpha_ja`` of the configured R: the filter uses
-  ``R_sja = alpha_ja * R0_sj`` where ``R0_sj`` is the configured variance of sensor ``s``'s
-  joint at that frame (tracking level, heuristics and per-joint scales kept: they say how
-  the sensors and frames compare with one another, which two cameras' residuals cannot
-  tell — with two sensors only the sum of their variances is identifiable from their
-  disagreement, so the ratio stays the configured one). With ``pool_sensors=False`` the
-  scale is also per sensor (``alpha_sja``).
+* **What is estimated.** For every sensor ``s``, joint ``j`` and axis ``a`` of the working
+  frame (anterior, superior, right), a scale ``alpha_sja`` of the configured R: the filter
+  uses ``R_sja = alpha_sja * R0_sj`` where ``R0_sj`` is the configured variance of sensor
+  ``s``'s joint at that frame (tracking level, heuristics and per-joint scales kept). One
+  scale per sensor is the default (``[fusion] ar_per_sensor = true``): two cameras of unequal
+  quality need their own. With ``pool_sensors=True`` the sensors share one scale per joint
+  and axis (the mean of their ``u`` at each frame): with two sensors only the sum of their
+  variances is identifiable from their disagreement, so pooling keeps the configured ratio
+  between them and estimates only the size.
 * **The rule** (covariance matching on the post-fit residual, Mehra 1972 / Mohamed & Schwarz
   1999): after each update, with the residual ``eps = z_s - h(x+)`` (linearised:
   ``h(x+) = h(x-) + H (x+ - x-)``) and ``B+ = H_j P+ H_j^T``, ``E[eps_a^2] = R_a - B+_aa``
@@ -20,6 +21,12 @@ runs on line):
   estimate is an exponentially weighted mean of ``u`` over the frames that used the row
   (time constant ``time_constant_s``, default 5 s), started from ``alpha = 1`` with the
   weight of ``prior_s`` seconds (default 1 s) of data.
+* **The pelvis keeps its R.** The rows of the state-blind joints (``[fusion]
+  state_blind_joints``: spine base and hips) are not scaled: their configured R, a tenth of
+  the others' SD, holds the fused pelvis (hence the evaluation's body frame) on the cameras'
+  pelvis; scaled up to the cameras' real disagreement, the limbs pull the hips through the
+  kinematic chain and the body frame tilts (on a tuning seed the Kinect 2 body-frame
+  improvement over the -80 deg camera fell from +17 % to -9 % that way).
 * **Floor and ceiling.** ``alpha`` is kept in ``[alpha_min, alpha_max]`` (defaults 0.01 and
   100: the SD between a tenth and ten times the configured one), so a joint can neither take
   over the filter nor vanish from it. Rows the gate removed, or chains the swap detector
@@ -51,7 +58,11 @@ class AdaptiveR:
     dt_s : nominal frame interval (s), to turn the time constants into frame counts.
     time_constant_s, prior_s : forgetting time constant and weight of the initial alpha = 1.
     alpha_min, alpha_max : floor and ceiling of the scale.
-    pool_sensors : one alpha per joint and axis (True) or per sensor, joint and axis.
+    fixed_rows : ``(m,)`` bool, rows kept at the configured R (alpha 1): the fusion passes
+        the pelvis joints (``[fusion] state_blind_joints``), whose small configured R is a
+        modelling choice (the fused body frame on the cameras' pelvis), not a noise level.
+    pool_sensors : one alpha per sensor, joint and axis (False, the default, as
+        ``[fusion] ar_per_sensor = true``) or one per joint and axis shared by the sensors.
 
     Attributes
     ----------
@@ -61,7 +72,7 @@ class AdaptiveR:
     def __init__(self, n_sensors: int, n_rows: int, dt_s: float, *,
                  time_constant_s: float = 5.0, prior_s: float = 1.0,
                  alpha_min: float = 0.01, alpha_max: float = 100.0,
-                 pool_sensors: bool = True) -> None:
+                 pool_sensors: bool = False, fixed_rows: np.ndarray | None = None) -> None:
         for name, v in (("time_constant_s", time_constant_s), ("prior_s", prior_s),
                         ("dt_s", dt_s), ("alpha_min", alpha_min), ("alpha_max", alpha_max)):
             if not (math.isfinite(v) and v > 0):
@@ -77,6 +88,9 @@ class AdaptiveR:
         self.acc = self.weight.copy()  # EW sum of u (alpha=1 prior)
         self.alpha = np.ones((n_sensors, n_rows))
         self._info0 = np.zeros((n_sensors, n_rows))
+        #: rows whose R is kept as configured (alpha = 1): the pelvis of ``state_blind_joints``
+        self.fixed = (np.zeros(n_rows, dtype=bool) if fixed_rows is None
+                      else np.asarray(fixed_rows, dtype=bool).copy())
 
     def before_update(self, frame: object) -> None:
         info = frame.info  # type: ignore[attr-defined]
@@ -107,4 +121,5 @@ class AdaptiveR:
         self.acc = np.where(upd, lam * self.acc + (1.0 - lam) * mean_u, self.acc)
         self.weight = np.where(upd, lam * self.weight + (1.0 - lam), self.weight)
         a = np.clip(self.acc / self.weight, self.alpha_min, self.alpha_max)
+        a[:, self.fixed] = 1.0
         self.alpha[...] = a  # broadcasts over sensors when pooled

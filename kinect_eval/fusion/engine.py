@@ -39,6 +39,7 @@ from kinect_eval.fusion.heuristics import check_heuristic_names, sensor_weights,
 from kinect_eval.fusion.heuristics import spine_base_depth as _spine_base_depth
 from kinect_eval.fusion.kinematics import HumanModel, Kinematics, inverse_kinematics
 from kinect_eval.fusion.model import load_model  # re-exported: the model a fusion needs
+from kinect_eval.fusion.noise import NoiseEstimate, estimate_noise
 from kinect_eval.fusion.swaps import LIMB_CHAINS, SwapDetector
 from kinect_eval.joints import CANONICAL_JOINTS, SEGMENTS
 from kinect_eval.recordings import JointCentres, SkeletonRecording
@@ -48,7 +49,7 @@ __all__ = [
     "DEFAULT_VARIANTS", "FUSED_JOINTS", "FusionConfig", "FusionResult", "SegmentLengthRows",
     "SensorStream", "Variant", "check_length_settings", "forward_key", "fuse", "fuse_variants",
     "length_measurements", "length_noise_scales", "load_model", "make_stream", "parse_variant",
-    "swap_companions",
+    "session_noise", "swap_companions", "NOISE_SOURCES", "NoiseEstimate",
 ]
 
 #: The 18 joint centres of the human model, in the order of ``h(x)``.
@@ -64,6 +65,8 @@ DEFAULT_VARIANTS: tuple[str, ...] = ("H", "noH", "noH_swap_gate", "noH_swap_gate
                                      "H_swap_gate_rts")
 
 TRACKED, INFERRED, ABSENT = 2, 1, 0
+#: the values of ``[fusion] noise``
+NOISE_SOURCES: tuple[str, ...] = ("session", "protocol")
 
 
 # --------------------------------------------------------------------------------------------
@@ -171,6 +174,12 @@ class FusionConfig:
     ar_alpha_min: float = 0.01
     ar_alpha_max: float = 100.0
     ar_per_sensor: bool = True
+    #: where R comes from: ``"session"`` (default) the cameras' own noise estimated from the
+    #: session's recordings (:mod:`kinect_eval.fusion.noise`: per camera, joint and tracking
+    #: level; ``sigma_*_m`` are then only its fallbacks), or ``"protocol"`` the paper's
+    #: constants ``sigma_tracked_m`` / ``sigma_inferred_m``. Either is multiplied by
+    #: ``[fusion.joint_sigma_scale]`` and divided by the heuristics of ``H``.
+    noise: str = "session"
 
     def __post_init__(self) -> None:
         pos = ("delta_max_s", "sigma_tracked_m", "sigma_inferred_m", "init_window_s",
@@ -210,6 +219,9 @@ class FusionConfig:
             raise KinectEvalError(
                 f"[fusion] length_init_window_s must be a positive number of seconds or inf "
                 f"(the whole trial), got {lw!r}")
+        if self.noise not in NOISE_SOURCES:
+            raise KinectEvalError(f"[fusion] noise must be one of {', '.join(NOISE_SOURCES)}, "
+                                  f"not {self.noise!r}")
         if not 0.0 < self.gate_probability < 1.0:
             raise KinectEvalError("[fusion] gate_probability must be in ]0, 1[")
         unknown = sorted(set(self.length_measurements) - set(SEGMENTS))
@@ -281,7 +293,7 @@ class FusionConfig:
                     raise KinectEvalError(
                         f"[fusion] {key} must be a list of {what} names, got {value!r}")
                 kw[key] = tuple(value)
-            elif key == "length_init":
+            elif key in ("length_init", "noise"):
                 if not isinstance(value, str):
                     raise KinectEvalError(f"[fusion] {key} must be a string, got {value!r}")
                 kw[key] = value
@@ -770,10 +782,12 @@ def _quiet() -> Iterator[None]:
 
 def _sensor_information(
     streams: Sequence[SensorStream], names: Sequence[str], t: np.ndarray,
-    variant: Variant, cfg: FusionConfig,
+    variant: Variant, cfg: FusionConfig, noise: NoiseEstimate | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per sensor, on the output timeline: positions ``(S, N, 54)``, information
-    ``1/R`` ``(S, N, 54)`` (0 = no measurement) and weights ``(S, N)``."""
+    ``1/R`` ``(S, N, 54)`` (0 = no measurement) and weights ``(S, N)``. R is the session's
+    estimate per sensor, joint and level when ``noise`` is given, else the protocol's
+    constants; either times ``joint_sigma_scale`` (a multiplier of the SD per joint)."""
     S, N, J = len(streams), t.size, len(names)
     z = np.zeros((S, N, 3 * J))
     info = np.zeros((S, N, 3 * J))
@@ -806,8 +820,18 @@ def _sensor_information(
         )
         finite = np.isfinite(pos).all(axis=2)
         inv = np.zeros((N, J))
-        for level, v in var.items():
-            inv[(lev == level) & finite] = 1.0 / v
+        if noise is not None:
+            own = noise.variance_of(st.sensor_id)
+            jx = [noise.names.index(n) if n in noise.names else -1 for n in names]
+            for level in (TRACKED, INFERRED):
+                vj = np.array([own[k, level] if k >= 0 else np.nan for k in jx])
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    iv = np.where(np.isfinite(vj) & (vj > 0), 1.0 / vj, 0.0)
+                sel = (lev == level) & finite
+                inv[sel] = np.broadcast_to(iv, (N, J))[sel]
+        else:
+            for level, v in var.items():
+                inv[(lev == level) & finite] = 1.0 / v
         inv *= w[:, None]
         if cfg.joint_sigma_scale:
             scale = np.array([cfg.joint_sigma_scale.get(nm, 1.0) for nm in names])
@@ -936,10 +960,11 @@ def initialise(
     variant: str | Variant = "H",
     config: FusionConfig | None = None,
     time_s: np.ndarray | None = None,
+    noise: NoiseEstimate | None = None,
 ) -> FilterSetup:
     """Stage 1 of :func:`fuse`: per-sensor measurements and information on the output
     timeline, the working frame, the initial state and the noise models (same parameters as
-    :func:`fuse`)."""
+    :func:`fuse`; ``noise`` already resolved: None = the protocol's constants)."""
     cfg = config or FusionConfig()
     var = parse_variant(variant)
     noise_scale = length_noise_scales(cfg, model)
@@ -948,7 +973,7 @@ def initialise(
     N, J, S = t.size, len(names), len(streams)
     m = 3 * J
 
-    z_s, info_s, weights = _sensor_information(streams, names, t, var, cfg)
+    z_s, info_s, weights = _sensor_information(streams, names, t, var, cfg, noise)
     z_all, info_all = ekf.combine(z_s, info_s)
     has = info_all.any(axis=1)
     if not has.any():
@@ -1083,6 +1108,7 @@ def fuse(
     time_s: np.ndarray | None = None,
     *,
     hooks: Sequence[ekf.FilterHook] = (),
+    noise: NoiseEstimate | None = None,
 ) -> FusionResult:
     """Fuse the skeleton streams of several cameras (already in one common frame).
 
@@ -1100,8 +1126,33 @@ def fuse(
     time_s : ``(N,)`` output timeline on the mocap clock; default the first stream's times.
     hooks : per-frame :class:`kinect_eval.fusion.ekf.FilterHook` objects (adaptive R, swap
         correction; see ``docs/fusion.md``). Their ``z`` / ``info`` are in the working frame.
+    noise : the cameras' noise (:func:`session_noise`, e.g. pooled over a session's trials);
+        with ``[fusion] noise = "session"`` and None, it is estimated from ``streams``.
     """
-    return fuse_variants(streams, model, (variant,), config, time_s, hooks=hooks)[0]
+    return fuse_variants(streams, model, (variant,), config, time_s, hooks=hooks,
+                         noise=noise)[0]
+
+
+def session_noise(groups: Sequence[Sequence[SensorStream]], config: FusionConfig | None = None
+                  ) -> NoiseEstimate | None:
+    """The noise estimate of one sensor model's fused cameras from every trial's streams
+    (:func:`kinect_eval.fusion.noise.estimate_noise`), or None with ``[fusion] noise =
+    "protocol"``."""
+    cfg = config or FusionConfig()
+    if cfg.noise == "protocol":
+        return None
+    return estimate_noise(groups, sigma_tracked_m=cfg.sigma_tracked_m,
+                          sigma_inferred_m=cfg.sigma_inferred_m, delta_max_s=cfg.delta_max_s,
+                          level_override={j: TRACKED for j in cfg.state_blind_joints})
+
+
+def _blind_rows(names: Sequence[str], cfg: FusionConfig, m: int) -> np.ndarray:
+    """``(m,)`` bool: the measurement rows of the state-blind joints (adaptive R keeps them)."""
+    rows = np.zeros(m, dtype=bool)
+    for j, nm in enumerate(names):
+        if nm in cfg.state_blind_joints:
+            rows[3 * j: 3 * j + 3] = True
+    return rows
 
 
 def forward_key(variant: str | Variant) -> Variant:
@@ -1118,6 +1169,7 @@ def fuse_variants(
     time_s: np.ndarray | None = None,
     *,
     hooks: Sequence[ekf.FilterHook] = (),
+    noise: NoiseEstimate | None = None,
 ) -> list[FusionResult]:
     """:func:`fuse` for several variants that share one forward filter (the same
     :func:`forward_key`, e.g. ``noH_swap_gate`` and ``noH_swap_gate_rts``): the filter runs
@@ -1133,7 +1185,12 @@ def fuse_variants(
     # one BLAS thread: the filter's matrices (<= 91 states, 54 rows) gain nothing from more,
     # and extra threads fight with other processes for the cores
     with threadpool_limits(limits=1, user_api="blas"):
-        setup = initialise(streams, model, dataclasses.replace(vs[0], rts=keep), cfg, time_s)
+        if noise is None and cfg.noise == "session":
+            noise = session_noise([_check_inputs(streams, time_s)[0]], cfg)
+        if cfg.noise == "protocol":
+            noise = None
+        setup = initialise(streams, model, dataclasses.replace(vs[0], rts=keep), cfg, time_s,
+                           noise=noise)
         S, N, m = setup.z_s.shape
         own: list[Any] = []
         swap_hook: SwapDetector | None = None
@@ -1148,7 +1205,8 @@ def fuse_variants(
             dt = float(np.median(np.diff(setup.time_s))) if N > 1 else 1.0 / 30.0
             ar_hook = AdaptiveR(S, m, dt, time_constant_s=cfg.ar_time_constant_s,
                                 prior_s=cfg.ar_prior_s, alpha_min=cfg.ar_alpha_min,
-                                alpha_max=cfg.ar_alpha_max, pool_sensors=not cfg.ar_per_sensor)
+                                alpha_max=cfg.ar_alpha_max, pool_sensors=not cfg.ar_per_sensor,
+                                fixed_rows=_blind_rows(setup.names, cfg, m))
             own.append(ar_hook)  # after the swap correction: it scales the corrected rows
         out = ekf.batch_filter(
             setup.x0, setup.P0, setup.z_s, setup.info_s, setup.kin, setup.Q, F=setup.F,

@@ -17,6 +17,7 @@ protocol's ``[fusion.tuning] seeds`` is refused (a number tuned on a seed is not
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -27,10 +28,12 @@ import pandas as pd
 from kinect_eval.errors import KinectEvalError
 from kinect_eval.evaluation.robustness import (
     BASELINE,
+    DEFAULT_SEEDS,
     PAPER_VARIANTS,
     SEED_COLUMNS,
     RobustnessOptions,
     RobustnessResult,
+    baseline_summary,
     multiseed,
     paper_rows,
     rows_from_result,
@@ -39,7 +42,7 @@ from kinect_eval.evaluation.robustness import (
 
 __all__ = ["Progress", "MultiseedRun", "all_profiles", "default_variants", "evaluate_cell",
            "evaluate_paper_seed", "fit_seed", "refuse_tuning_seeds", "run_matrix",
-           "run_multiseed", "tuning_record"]
+           "run_multiseed", "run_with_baseline", "tuning_record"]
 
 
 Progress = Callable[[str, int, int], None]
@@ -156,6 +159,23 @@ def run_matrix(options: RobustnessOptions | None = None, *,
     return RobustnessResult(table=summarise(by_seed), by_seed=by_seed, options=opts,
                             variants=variants, profiles=profiles,
                             elapsed_s=time.perf_counter() - t0, cell_seconds=secs)
+
+
+def run_with_baseline(options: RobustnessOptions, baseline_seeds: int, *,
+                      progress: Progress | None = None) -> RobustnessResult:
+    """:func:`run_matrix`, then (``baseline_seeds`` > 0) the shipped protocol alone on the
+    first ``baseline_seeds`` matrix seeds (:data:`DEFAULT_SEEDS`, never tuning ones),
+    summarised per sensor model, variant, side camera and frame
+    (:func:`kinect_eval.evaluation.robustness.baseline_summary`)."""
+    result = run_matrix(options, progress=progress)
+    if baseline_seeds <= 0:
+        return result
+    seeds = DEFAULT_SEEDS[:baseline_seeds]
+    base = run_matrix(dataclasses.replace(options, profiles=(BASELINE,), seeds=seeds),
+                      progress=progress)
+    return dataclasses.replace(result, baseline=baseline_summary(base.by_seed),
+                               baseline_seeds=tuple(seeds),
+                               elapsed_s=result.elapsed_s + base.elapsed_s)
 
 
 

@@ -38,7 +38,7 @@ import contextlib
 import dataclasses
 import os
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import asdict
 from pathlib import Path
@@ -55,6 +55,7 @@ from kinect_eval.errors import (
     ResourceError,
     ValidationFailed,
 )
+from kinect_eval.evaluation.consistency import consistency_summary
 from kinect_eval.evaluation.evaluate import (
     build_tables,
 )
@@ -80,6 +81,7 @@ from kinect_eval.pipeline.trial import (
     run_offset_estimates,
     run_variants,
     score_fused_world,
+    session_noises,
 )
 from kinect_eval.report.provenance import (
     clock_summary,
@@ -244,8 +246,9 @@ def _evaluate_all(ctx: RunContext, n: int, jobs: int, tracker: _Tracker
         with threadpool_limits(limits=1):
             if n > 1:
                 ctx = _after_first_pass(ctx, [register_trial(ctx, i) for i in range(n)])
-            for i in range(n):
-                prep = prepare_trial(ctx, i)
+            prepared = [prepare_trial(ctx, i) for i in range(n)]
+            ctx = dataclasses.replace(ctx, session_noise=session_noises(ctx, prepared))
+            for prep in prepared:
                 fused = []
                 for fi, vs in fusion_jobs(ctx, prep):
                     fused += fuse_group(ctx, prep.trial_id, prep.reference, fi, vs)
@@ -256,6 +259,7 @@ def _evaluate_all(ctx: RunContext, n: int, jobs: int, tracker: _Tracker
                 tr = assemble_trial(prep, fused)
                 out.append(tr)
                 tracker.trial(tr)
+            del prepared
         return _scored(ctx, out), ctx
 
     preps: dict[int, TrialPrep] = {}
@@ -265,35 +269,47 @@ def _evaluate_all(ctx: RunContext, n: int, jobs: int, tracker: _Tracker
                                                      initializer=worker_init) as pool:
         if n > 1:
             ctx = _after_first_pass(ctx, list(pool.map(register_trial, [ctx] * n, range(n))))
+        # every trial prepared first: the cameras' noise is estimated from all of them
         pending: dict[Future[Any], tuple[str, int, int]] = {
             pool.submit(prepare_trial, ctx, i): ("prep", i, -1) for i in range(n)}
-        while pending:
-            done, _ = wait(pending, return_when=FIRST_COMPLETED)
-            failed = [f for f in done if f.exception() is not None]
-            if failed:  # stop at the first error: drop the queued work, raise it
-                pool.shutdown(wait=True, cancel_futures=True)
-                raise failed[0].exception()  # type: ignore[misc]
-            for fut in done:
-                kind, i, k = pending.pop(fut)
-                if kind == "prep":
-                    prep = fut.result()
-                    preps[i] = prep
-                    jobs_i = fusion_jobs(ctx, prep)
-                    fused_of[i] = [None] * len(jobs_i)
-                    for kk, (fi, vs) in enumerate(jobs_i):
-                        pending[pool.submit(fuse_group, ctx, prep.trial_id, prep.reference,
-                                            fi, vs)] = ("fuse", i, kk)
-                else:
-                    fused_of[i][k] = fut.result()
-                    fi, vs = fusion_jobs(ctx, preps[i])[k]
-                    tracker.fused(fi.n_frames * len(vs))
-                if i in preps and all(x is not None for x in fused_of[i]):
-                    prep = preps.pop(i)
-                    done_i = [fe_t for x in fused_of.pop(i) if x is not None for fe_t in x]
-                    tr = assemble_trial(prep, in_run_order(ctx, prep, done_i))
-                    results[i] = tr
-                    tracker.trial(tr)
+        _drain(pool, pending, lambda kind, i, k, fut: preps.__setitem__(i, fut.result()))
+        ctx = dataclasses.replace(ctx, session_noise=session_noises(
+            ctx, [preps[i] for i in range(n)]))
+        for i in range(n):
+            jobs_i = fusion_jobs(ctx, preps[i])
+            fused_of[i] = [None] * len(jobs_i)
+            for kk, (fi, vs) in enumerate(jobs_i):
+                pending[pool.submit(fuse_group, ctx, preps[i].trial_id, preps[i].reference,
+                                    fi, vs)] = ("fuse", i, kk)
+
+        def fused_done(kind: str, i: int, k: int, fut: Future[Any]) -> None:
+            fused_of[i][k] = fut.result()
+            fi, vs = fusion_jobs(ctx, preps[i])[k]
+            tracker.fused(fi.n_frames * len(vs))
+            if all(x is not None for x in fused_of[i]):
+                prep = preps.pop(i)
+                done_i = [fe_t for x in fused_of.pop(i) if x is not None for fe_t in x]
+                tr = assemble_trial(prep, in_run_order(ctx, prep, done_i))
+                results[i] = tr
+                tracker.trial(tr)
+
+        _drain(pool, pending, fused_done)
     return _scored(ctx, [results[i] for i in range(n)]), ctx
+
+
+def _drain(pool: ProcessPoolExecutor, pending: dict[Future[Any], tuple[str, int, int]],
+           on_done: Callable[[str, int, int, Future[Any]], None]) -> None:
+    """Wait for every pending future, handing each to ``on_done`` as it completes; at the
+    first error drop the queued work and raise it."""
+    while pending:
+        done, _ = wait(pending, return_when=FIRST_COMPLETED)
+        failed = [f for f in done if f.exception() is not None]
+        if failed:
+            pool.shutdown(wait=True, cancel_futures=True)
+            raise failed[0].exception()  # type: ignore[misc]
+        for fut in done:
+            kind, i, k = pending.pop(fut)
+            on_done(kind, i, k, fut)
 
 
 def _scored(ctx: RunContext, trials: list[TrialResult]) -> list[TrialResult]:
@@ -420,10 +436,14 @@ def _result(ctx: RunContext, session: Session, trials: list[TrialResult], config
     tables = build_tables(trials)
     summary = run_summary(session, trials, opts, variants)
     summary["clock_offsets"] = jsonable(clock_summary(trials, ctx.on_untrusted))
+    summary["consistency"] = jsonable(consistency_summary(trials))
     parameters = {
         "options": {**asdict(opts), "jobs": jobs, "variants": list(variants),
                     "max_offset_s": max_off},
         "fusion": jsonable(asdict(config)),
+        # the cameras' noise behind R, per fused group (``[fusion] noise = "session"``)
+        "noise": jsonable({f"{m}: {', '.join(ids)}": est.as_dict()
+                           for (m, ids), est in (ctx.session_noise or {}).items()}),
         "protocol": str(ctx.protocol.path),
         "world_registration": (
             "out of sample: each trial is scored in the world frame (and its fused "

@@ -52,8 +52,10 @@ from kinect_eval.fusion.engine import (
     fuse_variants,
     load_model,
     make_stream,
+    session_noise,
 )
 from kinect_eval.fusion.kinematics import HumanModel
+from kinect_eval.fusion.noise import NoiseEstimate
 from kinect_eval.io.detect import load_markers, load_skeleton
 from kinect_eval.io.machine import trim_freed_memory
 from kinect_eval.joints import SEGMENTS, SENSOR_MODELS
@@ -74,6 +76,7 @@ __all__ = ["FirstPass", "FusionInput", "RunContext", "TrialPrep", "assemble_tria
     "chosen_sensors", "fuse_group", "fused_placements", "fusion_jobs",
     "in_run_order",
     "mean_transform", "out_of_sample_registrations", "pooled_calibrations", "prepare_trial",
+    "session_noises",
     "register_trial", "run_offset_estimates", "run_variants", "score_fused_world"]
 
 
@@ -103,6 +106,10 @@ class RunContext:
     #: same way from the same files: its clock offsets and its cameras' own registrations
     #: (:class:`FirstPass`); the second pass takes them instead of redoing them
     first_pass: dict[str, FirstPass] | None = None
+    #: ``[fusion] noise = "session"``: per fused group ``(sensor model, sensor ids)``, the
+    #: cameras' noise estimated from every trial of the session (:func:`session_noises`);
+    #: None: not yet estimated (each fusion then estimates it from its own trial)
+    session_noise: dict[tuple[str, tuple[str, ...]], NoiseEstimate] | None = None
 
 
 def fused_placements(ctx: RunContext) -> tuple[float, ...]:
@@ -546,9 +553,10 @@ def fuse_group(ctx: RunContext, trial_id: str, reference: JointCentres, fi: Fusi
     """
     t = time.perf_counter()
     try:
+        noise = (ctx.session_noise or {}).get((fi.sensor_model, fi.sensors))
         results = fuse_variants(fi.streams, _model(ctx.protocol.fusion.side_lengths),
                                 tuple(variants),
-                                config=ctx.protocol.fusion)
+                                config=ctx.protocol.fusion, noise=noise)
     except KinectEvalError as exc:
         raise RunStageError(f"trial {trial_id}, {fi.sensor_model} fusion "
                             f"{'/'.join(variants)} of sensors {', '.join(fi.sensors)}: "
@@ -653,6 +661,27 @@ def score_fused_world(ctx: RunContext, trials: Sequence[TrialResult]) -> None:
             _score_world(ctx, tr.trial_id, fe, rot, trans)
         tr.timings_s["fused_files"] = (tr.timings_s.get("fused_files", 0.0)
                                        + time.perf_counter() - t)
+
+
+def session_noises(ctx: RunContext, preps: Sequence[TrialPrep]
+                   ) -> dict[tuple[str, tuple[str, ...]], NoiseEstimate]:
+    """Per fused group (sensor model and its cameras), the cameras' noise estimated from the
+    streams of every trial of the session that holds that group (the cameras do not change
+    between trials); empty with ``[fusion] noise = "protocol"``."""
+    groups: dict[tuple[str, tuple[str, ...]], list[list[Any]]] = {}
+    for prep in preps:
+        for fi in prep.fusion:
+            groups.setdefault((fi.sensor_model, fi.sensors), []).append(list(fi.streams))
+    out = {}
+    for key, streams in groups.items():
+        try:
+            est = session_noise(streams, ctx.protocol.fusion)
+        except KinectEvalError as exc:
+            raise RunStageError(f"{key[0]} fusion of sensors {', '.join(key[1])}: noise "
+                                f"estimate: {exc}") from exc
+        if est is not None:
+            out[key] = est
+    return out
 
 
 def fusion_jobs(ctx: RunContext, prep: TrialPrep) -> list[tuple[FusionInput, tuple[str, ...]]]:

@@ -17,7 +17,7 @@ from kinect_eval.evaluation.robustness import (
 )
 from kinect_eval.io.atomic import staged_folder
 
-__all__ = ["check_out_dir", "write_outputs"]
+__all__ = ["baseline_markdown", "check_out_dir", "write_outputs"]
 
 
 def check_out_dir(out_dir: Path, force: bool) -> None:
@@ -26,6 +26,23 @@ def check_out_dir(out_dir: Path, force: bool) -> None:
     if out_dir.is_dir() and any(out_dir.iterdir()) and not force:
         raise OutputError(f"{out_dir}: folder exists and is not empty (use --force to replace "
                           "its contents)")
+
+
+def baseline_markdown(result: RobustnessResult) -> str:
+    """The ``robustness.md`` section of the many-seed baseline summary."""
+    assert result.baseline is not None
+    seeds = result.baseline_seeds
+    lines = [f"\n## The shipped protocol on {len(seeds)} seeds ({seeds[0]}-{seeds[-1]})\n",
+             "Improvement of each fusion over each side camera, mean [min, max] over the "
+             "seeds, and the seeds where it is negative (the fusion worse than that camera).\n",
+             "| sensor model | variant | camera | frame | improvement % | seeds < 0 |",
+             "|---|---|---|---|---|---|"]
+    for r in result.baseline.itertuples(index=False):
+        lines.append(f"| {r.sensor_model} | {r.variant} | {r.placement_deg:+.0f}° | {r.frame} | "
+                     f"{r.improvement_pct:.1f} [{r.improvement_min_pct:.1f}, "
+                     f"{r.improvement_max_pct:.1f}] | {r.n_negative} of {r.n_seeds}"
+                     + (f" (worst {r.worst_seed})" if r.n_negative else "") + " |")
+    return "\n".join(lines) + "\n"
 
 
 def write_outputs(result: RobustnessResult, out_dir: str | Path, *, force: bool = False
@@ -45,6 +62,11 @@ def write_outputs(result: RobustnessResult, out_dir: str | Path, *, force: bool 
             "# Robustness matrix\n\n" + "\n".join(f"- {h}" for h in head) + "\n\n"
             + markdown_table(result.table) + "\n## Cells that do not beat both side cameras\n\n"
             + "\n".join(verdict_lines(result.table)) + "\n", encoding="utf-8")
+        if result.baseline is not None:
+            result.baseline.to_csv(stage / "baseline_summary.csv", index=False,
+                                   float_format="%.3f")
+            with (stage / "robustness.md").open("a", encoding="utf-8") as fh:
+                fh.write(baseline_markdown(result))
         cell_verdicts(result.table).to_csv(stage / "robustness_verdicts.csv", index=False,
                                            float_format="%.3f")
         report.write_robustness_pdf(stage / "robustness.pdf", result.table, title_lines=head)

@@ -74,3 +74,48 @@ def test_bad_arguments():
         AdaptiveR(2, 54, 1 / 30, time_constant_s=0.0)
     with pytest.raises(FusionError, match="alpha_min < 1 < alpha_max"):
         AdaptiveR(2, 54, 1 / 30, alpha_min=2.0)
+
+
+class _Frame:
+    """What the hook reads of a frame, with H = 0: the post-fit residual is z - h itself."""
+
+    def __init__(self, z: np.ndarray, info: np.ndarray) -> None:
+        S, m = z.shape
+        self.z, self.info = z, info.copy()
+        self.info_used = info.copy()
+        self.h = np.zeros(m)
+        self.H = np.zeros((m, 2))
+        self.x = self.x_post = np.zeros(2)
+        self.P_post = np.eye(2)
+
+
+@pytest.mark.parametrize("pooled", [False, True])
+def test_scale_is_each_sensors_or_the_mean_of_the_sensors(pooled):
+    """Residuals of SD 0.02 and 0.06 against a configured 0.03 (the same for both): per
+    sensor the scales go to (0.02/0.03)^2 and (0.06/0.03)^2; pooled, both to their mean
+    (not their sum), computed here from the draws."""
+    rng = np.random.default_rng(0)
+    sd0, sds = 0.03, np.array([0.02, 0.06])
+    S, m, n = 2, 6, 3000
+    hook = AdaptiveR(S, m, 1 / 30, time_constant_s=1e4, prior_s=1e-3, pool_sensors=pooled)
+    info = np.full((S, m), 1 / sd0 ** 2)
+    u_sum = np.zeros((S, m))
+    for _ in range(n):
+        z = rng.normal(0.0, sds[:, None], (S, m))
+        u_sum += z * z / sd0 ** 2
+        f = _Frame(z, info)
+        hook.before_update(f)
+        hook.after_update(f)
+    want = u_sum / n  # per sensor, row
+    if pooled:
+        want = np.broadcast_to(want.mean(axis=0), (S, m))
+    np.testing.assert_allclose(hook.alpha, want, rtol=0.02)
+    if not pooled:
+        assert hook.alpha[1].mean() / hook.alpha[0].mean() == pytest.approx(9.0, rel=0.1)
+
+
+def test_default_pooling_matches_the_protocol_default():
+    from kinect_eval.fusion.engine import FusionConfig
+
+    hook = AdaptiveR(2, 6, 1 / 30)
+    assert hook.pool is (not FusionConfig().ar_per_sensor)

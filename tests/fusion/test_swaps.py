@@ -232,3 +232,26 @@ def test_fusion_with_swap_handling_beats_both_side_cameras(uniform, lengths):
     a, b = fuse(clean, model, "noH", cfg), fuse(clean, model, "noH_swap", cfg)
     assert not b.swapped.any()
     np.testing.assert_allclose(a.positions_m, b.positions_m, atol=1e-9)
+
+
+def test_hysteresis_holds_between_the_thresholds():
+    """A statistic between off and on keeps each camera in its state: a swapped one stays
+    swapped, a straight one straight; above on a straight one switches, below off a swapped
+    one comes back (the compiled decision, on statistics built here)."""
+    from kinect_eval.fusion import kernels
+
+    on, off = 13.8, 0.0
+    between = 0.5 * (on + off)
+    st = np.array([[between], [between], [off - 1.0], [on + 0.1]])
+    sw = np.zeros_like(st)
+    npair = np.full(st.shape, 4, np.int64)
+    state = np.array([[True], [False], [True], [False]])
+    new, deltas, rising = kernels.swap_decide(st, sw, npair, state, on, off, 4)
+    assert new[:, 0].tolist() == [True, False, False, True]
+    assert rising[:, 0].tolist() == [False, False, False, True]
+    np.testing.assert_allclose(deltas[:, 0], st[:, 0])
+    # exactly at the thresholds: on is strict (> on), off is not (>= off)
+    st2 = np.array([[on], [off]])
+    new2, _, _ = kernels.swap_decide(st2, np.zeros_like(st2), np.full((2, 1), 4, np.int64),
+                                     np.array([[False], [True]]), on, off, 2)
+    assert new2[:, 0].tolist() == [False, True]
