@@ -5,7 +5,10 @@ Usage: ``python bench/run_bench.py [--out reports/bench.json] [--frames 3000] [-
 A synthetic trial made by the human model itself (smooth motion of every observable angle,
 noisy joint centres from 2 or 3 sensors with the paper's heuristic inputs) is fused with the
 paper's "Fusion H"; each figure is the best of ``--repeats`` runs (the machine is shared).
-Keys: ``ekf_frames_per_s_2_sensors``, ``ekf_frames_per_s_3_sensors`` (variant H),
+Keys: ``ekf_frames_per_s_2_sensors``, ``ekf_frames_per_s_3_sensors`` (variant H, with the
+calibrated default R: the cameras' noise estimated from the streams,
+``[fusion] noise = "session"``), ``ekf_fixed_r_frames_per_s_2_sensors`` (the same with the
+paper's fixed R, ``noise = "protocol"``),
 ``rts_frames_per_s`` (variant H_rts, forward filter plus backward pass, 2 sensors), plus
 ``gate_frames_per_s_2_sensors`` (H_gate), ``cv_frames_per_s_2_sensors`` (H_cv) and
 ``rts_backward_frames_per_s`` (the backward pass alone).
@@ -22,6 +25,7 @@ key (other scripts add sections to it), written atomically.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import platform
@@ -33,7 +37,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from kinect_eval.fusion import ekf
-from kinect_eval.fusion.engine import FUSED_JOINTS, SensorStream, fuse, load_model
+from kinect_eval.fusion.engine import FUSED_JOINTS, FusionConfig, SensorStream, fuse, load_model
 from kinect_eval.io.atomic import write_text
 
 RATE_HZ = 30.0
@@ -66,13 +70,18 @@ def synthetic_streams(n_frames: int, n_sensors: int, seed: int = 0) -> list[Sens
     return out
 
 
-def frames_per_s(streams: list[SensorStream], variant: str, repeats: int) -> float:
+def frames_per_s(streams: list[SensorStream], variant: str, repeats: int,
+                 noise: str = "session") -> float:
+    """Frames per second of ``fuse`` (best of ``repeats``); ``noise``: the default
+    ``"session"`` includes estimating the cameras' noise from the streams, ``"protocol"`` is
+    the fixed R of the paper's constants."""
     model = load_model()
+    cfg = dataclasses.replace(FusionConfig(), noise=noise)
     n = streams[0].n_frames
     best = float("inf")
     for _ in range(repeats):
         t0 = time.perf_counter()
-        fuse(streams, model, variant)
+        fuse(streams, model, variant, cfg)
         best = min(best, time.perf_counter() - t0)
     return n / best
 
@@ -174,6 +183,7 @@ def main(argv: list[str] | None = None) -> int:
     fuse(two[:1], load_model(), "H")  # warm-up (imports, caches)
     res = {
         "ekf_frames_per_s_2_sensors": frames_per_s(two, "H", a.repeats),
+        "ekf_fixed_r_frames_per_s_2_sensors": frames_per_s(two, "H", a.repeats, "protocol"),
         "ekf_frames_per_s_3_sensors": frames_per_s(three, "H", a.repeats),
         "rts_frames_per_s": frames_per_s(two, "H_rts", a.repeats),
         "gate_frames_per_s_2_sensors": frames_per_s(two, "H_gate", a.repeats),

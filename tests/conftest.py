@@ -30,8 +30,9 @@ def rng():
 
 #: A fusion configuration whose R is the same for every joint (no smaller pelvis R, no
 #: state-blind pelvis) and whose noise levels are those the engine tests' synthetic streams
-#: are drawn with (R from these constants: ``noise = "protocol"``). The shipped protocol's settings (FusionConfig's defaults) assume a real
-#: camera's error pattern (pelvis tracked best); these tests generate uniform noise.
+#: are drawn with (R from these constants: ``noise = "protocol"``). The shipped protocol's
+#: settings (FusionConfig's defaults) assume a real camera's error pattern (pelvis tracked
+#: best); these tests generate uniform noise.
 UNIFORM_FUSION = {
     "sigma_tracked_m": 0.05, "sigma_inferred_m": 0.15, "q_angle_rad_per_sqrt_s": 0.5,
     "q_root_m_per_sqrt_s": 0.15, "delta_max_s": 0.040, "joint_sigma_scale": {},

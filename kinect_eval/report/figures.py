@@ -37,7 +37,8 @@ from kinect_eval.joints import RETAINED_JOINTS, SEGMENTS
 
 __all__ = ["A4_LANDSCAPE", "FIG4_TITLE", "LENGTH_SD_CAPTION", "MODEL_HUES", "PAPER_COLOURS",
            "TABLE2_CAPTION", "TABLE3_CAPTION", "conclusion_sentences", "figure4",
-           "figure4_segment_lengths", "flatten_for_text", "header_label", "improvements_rows",
+           "consistency_lines", "figure4_segment_lengths", "flatten_for_text", "header_label",
+           "improvements_rows",
            "joint_error_bars", "joint_errors_figure", "overview_lines", "paper_table3_columns",
            "paper_table_pages", "robustness_rows", "series_colour", "swap_counts",
            "write_report_pdf", "write_robustness_pdf"]
@@ -720,7 +721,29 @@ def overview_lines(summary: Mapping[str, Any]) -> list[str]:
             f"{v}: " + "; ".join(f"{sid} {e} episode(s), {f} frame(s)"
                                  for sid, (e, f) in per.items())
             for v, per in swaps.items()) + ").")
+    out += consistency_lines(summary)
     return out
+
+
+def consistency_lines(summary: Mapping[str, Any]) -> list[str]:
+    """One line per sensor model: each fused variant's mean NIS per row over the run against
+    the band of ``summary["consistency"]`` (pure); a variant outside it is marked ✗ and named
+    as not consistent (its R does not describe the cameras)."""
+    cons = summary.get("consistency")
+    if not isinstance(cons, Mapping) or not cons.get("by_variant"):
+        return []
+    lo, hi = cons["band"]
+    per: dict[str, list[str]] = {}
+    for d in cons["by_variant"]:
+        m = d.get("mean_nis_per_row")
+        txt = (f"{d['variant']} {m:.2f}" if isinstance(m, int | float) else str(d["variant"]))
+        if not d.get("consistent", True):
+            txt += (f" ✗ (cameras {float(d['min_trial_sensor']):.2f}-"
+                    f"{float(d['max_trial_sensor']):.2f})")
+        per.setdefault(str(d["sensor_model"]), []).append(txt)
+    return [f"Consistency, {MODEL_LABELS.get(model, model)} (mean NIS per row; band "
+            f"{lo:g}-{hi:g}, ✗ = outside it for a trial and camera: R does not describe the "
+            f"cameras): " + "; ".join(parts) + "." for model, parts in per.items()]
 
 
 def swap_counts(summary: Mapping[str, Any]) -> dict[str, dict[str, tuple[int, int]]]:

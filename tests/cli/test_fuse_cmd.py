@@ -95,10 +95,17 @@ def test_fuse_with_calibration_lands_on_camera_a(tmp_path, capsys):
         alone.joint("spine_base")[ia[both]][30:] - pelvis_a[idx[both]][30:], axis=1)
     assert np.nanmedian(d_raw_mm) < np.nanmedian(d_floor) + residual_mm
 
-    # without the calibration the fused pelvis is far from A's (it is what the issue saw)
+    # without the calibration, with the paper's fixed R (noise = "protocol"), the fused pelvis
+    # is far from A's: the uncalibrated B pulls it by half their 107 mm (with the session's
+    # noise estimate the disagreement is seen and the steadier camera weighted up instead)
+    from kinect_eval.io.resources import resolve_data_file
+
+    fixed = tmp_path / "fixed_r.toml"
+    fixed.write_text(resolve_data_file("", "colombel2020").read_text(encoding="utf-8")
+                     .replace('noise = "session"', 'noise = "protocol"', 1), encoding="utf-8")
     out2 = tmp_path / "fused_same.csv"
     assert main(["fuse", str(fa), str(fb), "--assume-same-frame", "-o", str(out2),
-                 "--variant", "noH"]) == 0
+                 "--variant", "noH", "--protocol", str(fixed)]) == 0
     wrong = read_joint_centres_csv(out2)
     idx, _ = match_frames(wrong.time_s, a.time_s, 0.005)
     ok = idx >= 0

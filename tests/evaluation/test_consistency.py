@@ -45,3 +45,15 @@ def test_a_narrower_band_flags_more():
     s = consistency_summary(trials, band=(0.8, 1.25))
     assert not s["by_variant"][0]["consistent"]
     assert "R smaller than the cameras' errors" in warning_lines(s)[0]
+
+
+def test_the_report_line_marks_the_inconsistent_variant():
+    from kinect_eval.report.figures import consistency_lines
+
+    trials = [NS(trial_id="t1", fused=[_fused("kinect2", "H", a=(0.1, 100), b=(0.2, 300)),
+                                       _fused("kinect2", "noH", a=(1.0, 100), b=(1.2, 300))])]
+    lines = consistency_lines({"consistency": consistency_summary(trials)})
+    assert len(lines) == 1 and lines[0].startswith("Consistency, Kinect 2")
+    assert "H 0.17 ✗ (cameras 0.10-0.20)" in lines[0]
+    assert "noH 1.15." in lines[0] and "noH 1.15 ✗" not in lines[0]
+    assert consistency_lines({}) == []

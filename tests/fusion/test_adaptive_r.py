@@ -38,7 +38,7 @@ def test_one_camera_scale_converges_to_the_generating_noise(true_sd, uniform):
     cfg = uniform(sigma_tracked_m=0.03)
     res = fuse(cams, model, "noH_ar", cfg)
     expected = (true_sd / 0.03) ** 2  # from the simulation, not from the code
-    assert np.median(res.r_scale[0]) == pytest.approx(expected, rel=0.2)
+    assert np.median(res.r_scale[0]) == pytest.approx(expected, rel=0.1)
     if true_sd > 0.03:
         # R too small by 7x: the fixed filter's NIS is far above 1, the adaptive one's near 1
         fixed = fuse(cams, model, "noH", cfg)
@@ -49,6 +49,20 @@ def test_one_camera_scale_converges_to_the_generating_noise(true_sd, uniform):
             return float(np.linalg.norm(p - truth, axis=2)[60:].mean())
 
         assert err(res.positions_m) < 0.9 * err(fixed.positions_m)
+
+
+def test_one_camera_bias_shrinks_with_the_process_noise(uniform):
+    """The post-fit rule is low by (B+ of the filter - B+ of the truth) / R0: with a process
+    noise far above the motion's (q_angle 0.5 rad/sqrt(s) on slow sines) the estimate of a
+    true 1.0 is about 0.91; with q_angle 0.1 it is within 3 %."""
+    from kinect_eval.fusion.engine import fuse
+
+    model, truth, cams = _trial((0.03,))
+    loose = fuse(cams, model, "noH_ar", uniform(sigma_tracked_m=0.03))
+    tight = fuse(cams, model, "noH_ar", uniform(sigma_tracked_m=0.03,
+                                                 q_angle_rad_per_sqrt_s=0.1))
+    assert 0.85 < np.median(loose.r_scale[0]) < 0.95
+    assert np.median(tight.r_scale[0]) == pytest.approx(1.0, rel=0.03)
 
 
 def test_adaptive_r_helps_when_the_configured_r_is_wrong(uniform):
@@ -64,7 +78,12 @@ def test_adaptive_r_helps_when_the_configured_r_is_wrong(uniform):
 
     fixed = fuse(cams, model, "noH", cfg)
     ar = fuse(cams, model, "noH_ar", cfg)
-    assert np.median(ar.r_scale[1]) > 2 * np.median(ar.r_scale[0])
+    # the truth: (0.04 / 0.03)^2 = 1.78 and (0.01 / 0.03)^2 = 0.111, a ratio of 16. The worse
+    # camera's scale comes back within 10 %; the better one's is biased high (its post-fit
+    # residual shares the fused estimate's error, which the filter's P, with a process noise
+    # above the motion's, overstates): measured 0.163 (ratio 10.3), 0.137 with q_angle 0.1
+    assert np.median(ar.r_scale[1]) == pytest.approx(16 / 9, rel=0.1)
+    assert 1.0 < np.median(ar.r_scale[0]) / (1 / 9) < 1.6
     assert err(ar.positions_m) < err(fixed.positions_m)
     assert err(ar.positions_m) < err(cams[0].positions_m)
 
