@@ -930,44 +930,32 @@ def length_noise_scales(cfg: FusionConfig, model: HumanModel) -> dict[str, float
     return out
 
 
-def initialise(
-    streams: Sequence[SensorStream],
-    model: HumanModel,
-    variant: str | Variant = "H",
-    config: FusionConfig | None = None,
-    time_s: np.ndarray | None = None,
-) -> FilterSetup:
-    """Stage 1 of :func:`fuse`: per-sensor measurements and information on the output
-    timeline, the working frame, the initial state and the noise models (same parameters as
-    :func:`fuse`)."""
-    cfg = config or FusionConfig()
-    var = parse_variant(variant)
-    noise_scale = length_noise_scales(cfg, model)
-    streams, t = _check_inputs(streams, time_s)
-    names = model.point_names
-    N, J, S = t.size, len(names), len(streams)
-    m = 3 * J
-
-    z_s, info_s, weights = _sensor_information(streams, names, t, var, cfg)
-    z_all, info_all = ekf.combine(z_s, info_s)
-    has = info_all.any(axis=1)
-    if not has.any():
-        raise FusionError(
-            "nothing to fuse: no sensor has a usable joint within delta_max_s of the output "
-            "times (check time offsets and tracking states)"
-        )
-
-    # working frame: the body's own orientation over the first window (R is isotropic per
-    # joint, so rotating all measurements by a constant rotation leaves the filter exact).
-    k0 = int(np.argmax(has))
-    win = (t >= t[k0]) & (t <= t[k0] + cfg.init_window_s) & has
+def _to_working_frame(
+    z_s: np.ndarray, z_all: np.ndarray, win: np.ndarray, names: Sequence[str],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The working frame: the body's own orientation over the frames ``win`` ``(N,)`` bool
+    (R is isotropic per joint, so rotating all measurements by a constant rotation leaves
+    the filter exact). Returns ``z_s`` ``(S, N, 3J)`` and ``z_all`` ``(N, 3J)`` in it, the
+    window's fused points ``(W, J, 3)`` in it, and its rotation and origin."""
+    S, N, m = z_s.shape
+    J = len(names)
     win_pos = z_all[win].reshape(-1, J, 3)
     Rw, ow = _working_frame(win_pos, names)
     z_s = ((z_s.reshape(S, N, J, 3) - ow) @ Rw).reshape(S, N, m)
     z_all = ((z_all.reshape(N, J, 3) - ow) @ Rw).reshape(N, m)
     win_pos = (win_pos - ow) @ Rw
+    return z_s, z_all, win_pos, Rw, ow
 
-    # initial state: lengths from medians, angles by IK on the first frame with data
+
+def _initial_state(
+    model: HumanModel, cfg: FusionConfig, t: np.ndarray, k0: int, z_s: np.ndarray,
+    info_s: np.ndarray, z_all: np.ndarray, info_all: np.ndarray, win_pos: np.ndarray,
+) -> np.ndarray:
+    """``(n_model,)`` initial state (working frame): lengths from medians (of each camera's
+    own bone lengths, or of the fused window ``win_pos``, by ``cfg.length_init``), angles
+    by inverse kinematics on the first frame with data, ``k0``."""
+    names = model.point_names
+    S, J = z_s.shape[0], len(names)
     x0 = model.default_x.copy()
     if cfg.length_init == "cameras":
         lw = cfg.init_window_s if cfg.length_init_window_s is None else cfg.length_init_window_s
@@ -985,11 +973,20 @@ def initialise(
     free[model.length_slice] = False
     x0, _ = inverse_kinematics(full, z_all[k0].reshape(J, 3), x0,
                                weights=info_all[k0, ::3], free=free)
+    return x0
+
+
+def _noise_models(
+    model: HumanModel, cfg: FusionConfig, var: Variant, t: np.ndarray,
+    noise_scale: Mapping[str, float],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray, int]:
+    """The noise models on the active (observable) states: the prior variances ``(n,)``
+    (velocities appended for ``_cv``), Q, F and the schedule as
+    :func:`kinect_eval.fusion.ekf.batch_filter` takes them, and the number of velocity
+    states (0 without ``_cv``). ``noise_scale``: :func:`length_noise_scales`."""
     act = model.observable
     na = int(act.sum())
-    kin = Kinematics(model, act)
-
-    # noise models on the active state
+    N = t.size
     root = np.zeros(model.n_state, bool)
     root[: model.n_root] = True
     ang = np.zeros(model.n_state, bool)
@@ -1020,17 +1017,63 @@ def initialise(
     else:
         Q = q_rate[None, :] * dts[:, None]
         schedule = np.arange(N)
-    hx: Kinematics | SegmentLengthRows = kin
-    if cfg.length_measurements:
-        pairs = _segment_pairs(names, cfg.length_measurements)
-        z_l, info_l = length_measurements(z_s, info_s, names, cfg.length_measurements,
-                                          cfg.length_measurement_variance_scale)
-        zf_l, if_l = ekf.combine(z_l, info_l)
-        z_s = np.concatenate([z_s, z_l], axis=2)
-        info_s = np.concatenate([info_s, info_l], axis=2)
-        z_all = np.concatenate([z_all, zf_l], axis=1)
-        info_all = np.concatenate([info_all, if_l], axis=1)
-        hx = SegmentLengthRows(kin, pairs, J)
+    return p0, Q, F, schedule, nv
+
+
+def _with_length_rows(
+    cfg: FusionConfig, kin: Kinematics, names: Sequence[str], z_s: np.ndarray,
+    info_s: np.ndarray, z_all: np.ndarray, info_all: np.ndarray,
+) -> tuple[Kinematics | SegmentLengthRows, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The measurement function and ``z_s``, ``info_s``, ``z_all``, ``info_all`` with the
+    ``[fusion] length_measurements`` rows appended (:class:`SegmentLengthRows`); unchanged
+    without them."""
+    if not cfg.length_measurements:
+        return kin, z_s, info_s, z_all, info_all
+    pairs = _segment_pairs(names, cfg.length_measurements)
+    z_l, info_l = length_measurements(z_s, info_s, names, cfg.length_measurements,
+                                      cfg.length_measurement_variance_scale)
+    zf_l, if_l = ekf.combine(z_l, info_l)
+    z_s = np.concatenate([z_s, z_l], axis=2)
+    info_s = np.concatenate([info_s, info_l], axis=2)
+    z_all = np.concatenate([z_all, zf_l], axis=1)
+    info_all = np.concatenate([info_all, if_l], axis=1)
+    return SegmentLengthRows(kin, pairs, len(names)), z_s, info_s, z_all, info_all
+
+
+def initialise(
+    streams: Sequence[SensorStream],
+    model: HumanModel,
+    variant: str | Variant = "H",
+    config: FusionConfig | None = None,
+    time_s: np.ndarray | None = None,
+) -> FilterSetup:
+    """Stage 1 of :func:`fuse`: per-sensor measurements and information on the output
+    timeline, the working frame, the initial state and the noise models (same parameters as
+    :func:`fuse`)."""
+    cfg = config or FusionConfig()
+    var = parse_variant(variant)
+    noise_scale = length_noise_scales(cfg, model)
+    streams, t = _check_inputs(streams, time_s)
+    names = model.point_names
+
+    z_s, info_s, weights = _sensor_information(streams, names, t, var, cfg)
+    z_all, info_all = ekf.combine(z_s, info_s)
+    has = info_all.any(axis=1)
+    if not has.any():
+        raise FusionError(
+            "nothing to fuse: no sensor has a usable joint within delta_max_s of the output "
+            "times (check time offsets and tracking states)"
+        )
+    # working frame: the body's own orientation over the first window
+    k0 = int(np.argmax(has))
+    win = (t >= t[k0]) & (t <= t[k0] + cfg.init_window_s) & has
+    z_s, z_all, win_pos, Rw, ow = _to_working_frame(z_s, z_all, win, names)
+    x0 = _initial_state(model, cfg, t, k0, z_s, info_s, z_all, info_all, win_pos)
+    act = model.observable
+    kin = Kinematics(model, act)
+    p0, Q, F, schedule, nv = _noise_models(model, cfg, var, t, noise_scale)
+    hx, z_s, info_s, z_all, info_all = _with_length_rows(cfg, kin, names, z_s, info_s,
+                                                         z_all, info_all)
     return FilterSetup(
         variant=var, names=tuple(names), time_s=t, z_s=z_s, info_s=info_s, z_fused=z_all,
         info_fused=info_all, weights=weights, frame_rotation=Rw, frame_origin_m=ow, k0=k0,

@@ -164,8 +164,10 @@ def split_side_lengths(d: Mapping[str, Any], names: Sequence[str],
     return {**dict(d), "lengths": out}
 
 
-def build_model(d: Mapping[str, Any], source: str = "<memory>") -> HumanModel:
-    """Build a :class:`HumanModel` from a parsed model table (see the shipped TOML)."""
+def _read_tables(
+    d: Mapping[str, Any], source: str
+) -> tuple[float, list[Any], list[Any], list[Any], dict[str, Any]]:
+    """The margin (rad) and the root, angle, length and point tables of a model table."""
     try:
         margin = math.radians(float(d.get("limit_margin_deg", 0.0)))
         roots = list(d["root"])
@@ -174,152 +176,215 @@ def build_model(d: Mapping[str, Any], source: str = "<memory>") -> HumanModel:
         points = dict(d["points"])
     except (KeyError, TypeError, ValueError) as exc:
         raise _fail(source, f"missing or bad top-level entry: {exc}") from None
+    return margin, roots, angles, lengths, points
 
-    model = pin.Model()
-    model.name = str(d.get("name", "human"))
-    joint_id: dict[str, int] = {}
-    # each pinocchio joint (in creation order) -> (state index, sign)
-    drives: list[tuple[int, float]] = []
-    state_names: list[str] = []
-    lower: list[float] = []
-    upper: list[float] = []
-    rows: list[DofRow] = []
-    default_x: list[float] = []
-    observable: list[bool] = []
 
-    def add(name: str, parent: str, jm: Any, state: int, sign: float) -> None:
-        if name in joint_id:
-            raise _fail(source, f"joint {name!r} defined twice")
-        if parent not in joint_id:
-            raise _fail(source, f"joint {name!r}: parent {parent!r} is not defined before it")
-        joint_id[name] = model.addJoint(joint_id[parent], jm, pin.SE3.Identity(), name)
-        drives.append((state, sign))
-
-    def axis_of(entry: Mapping[str, Any], what: str) -> int:
-        ax = entry.get("axis")
-        if ax not in _AXES:
-            raise _fail(source, f"{what}: axis must be x, y or z, got {ax!r}")
-        return _AXES[ax]
-
-    joint_id["universe"] = 0
-    parent = "universe"
-    for r in roots:
-        name = str(r["name"])
-        ax = axis_of(r, name)
-        idx = len(state_names)
-        state_names.append(name)
-        lower.append(float(r["lower_m"]))
-        upper.append(float(r["upper_m"]))
-        default_x.append(0.0)
-        observable.append(True)
-        add(name, parent, _PRISMATIC[ax](), idx, 1.0)
-        rows.append(DofRow(name, "root", (name,), f"+{r['axis']}", lower[-1], upper[-1],
-                           "working-frame translation of the spine base"))
-        parent = name
-    if not roots:
-        raise _fail(source, "no root translation")
-    joint_id["root"] = joint_id[parent]
-    n_root = len(state_names)
-
-    # angles and lengths may refer to each other as parents: create in dependency order.
+def _pending_joints(angles: Sequence[Any], lengths: Sequence[Any]
+                    ) -> list[tuple[str, dict[str, Any]]]:
+    """The angle and length joints to create, as ``(kind, entry)``: angles and lengths may
+    refer to each other as parents, so :meth:`_ModelBuilder.attach_joints` creates them in
+    dependency order (a length joint's entry carries its length's name as ``_length``)."""
     pending: list[tuple[str, dict[str, Any]]] = []
     for a in angles:
         pending.append(("angle", dict(a)))
     for ln in lengths:
         for j in ln.get("joints", []):
             pending.append(("length", {**dict(j), "_length": ln["name"]}))
+    return pending
+
+
+class _ModelBuilder:
+    """The pinocchio model and the state table :func:`build_model` fills in, in order: the
+    root translation, the angle and length states, their joints, the length rows."""
+
+    def __init__(self, name: str, source: str) -> None:
+        self.source = source
+        self.model = pin.Model()
+        self.model.name = name
+        self.joint_id: dict[str, int] = {}
+        # each pinocchio joint (in creation order) -> (state index, sign)
+        self.drives: list[tuple[int, float]] = []
+        self.state_names: list[str] = []
+        self.lower: list[float] = []
+        self.upper: list[float] = []
+        self.rows: list[DofRow] = []
+        self.default_x: list[float] = []
+        self.observable: list[bool] = []
+
+    def add(self, name: str, parent: str, jm: Any, state: int, sign: float) -> None:
+        """Create pinocchio joint ``name`` under ``parent``, driven by ``sign * x[state]``."""
+        if name in self.joint_id:
+            raise _fail(self.source, f"joint {name!r} defined twice")
+        if parent not in self.joint_id:
+            raise _fail(self.source,
+                        f"joint {name!r}: parent {parent!r} is not defined before it")
+        self.joint_id[name] = self.model.addJoint(self.joint_id[parent], jm,
+                                                  pin.SE3.Identity(), name)
+        self.drives.append((state, sign))
+
+    def axis_of(self, entry: Mapping[str, Any], what: str) -> int:
+        ax = entry.get("axis")
+        if ax not in _AXES:
+            raise _fail(self.source, f"{what}: axis must be x, y or z, got {ax!r}")
+        return _AXES[ax]
+
+    def add_state(self, name: str, lower: float, upper: float, default: float,
+                  observable: bool) -> None:
+        self.state_names.append(name)
+        self.lower.append(lower)
+        self.upper.append(upper)
+        self.default_x.append(default)
+        self.observable.append(observable)
+
+    def add_roots(self, roots: Sequence[Any]) -> int:
+        """The root translation: one prismatic joint and state per entry, chained; returns
+        their number. The last of them is the joint ``"root"``."""
+        self.joint_id["universe"] = 0
+        parent = "universe"
+        for r in roots:
+            name = str(r["name"])
+            ax = self.axis_of(r, name)
+            idx = len(self.state_names)
+            self.add_state(name, float(r["lower_m"]), float(r["upper_m"]), 0.0, True)
+            self.add(name, parent, _PRISMATIC[ax](), idx, 1.0)
+            self.rows.append(DofRow(name, "root", (name,), f"+{r['axis']}", self.lower[-1],
+                                    self.upper[-1], "working-frame translation of the spine base"))
+            parent = name
+        if not roots:
+            raise _fail(self.source, "no root translation")
+        self.joint_id["root"] = self.joint_id[parent]
+        return len(self.state_names)
+
+    def add_angle_states(self, angles: Sequence[Any], margin: float) -> None:
+        """One state per angle, its limits widened by ``margin`` (rad) when physiological."""
+        for a in angles:
+            name = str(a["name"])
+            phys = bool(a.get("physiological", True))
+            m = margin if phys else 0.0
+            lo = math.radians(float(a["lower_deg"])) - m
+            hi = math.radians(float(a["upper_deg"])) + m
+            if not lo < hi:
+                raise _fail(self.source,
+                            f"angle {name!r}: lower limit is not below the upper one")
+            self.add_state(name, lo, hi, 0.0, bool(a.get("observable", True)))
+
+    def add_length_states(self, lengths: Sequence[Any]) -> None:
+        """One state per length, starting at its default."""
+        for ln in lengths:
+            name = str(ln["name"])
+            lo, hi, df = float(ln["lower_m"]), float(ln["upper_m"]), float(ln["default_m"])
+            if not lo <= df <= hi:
+                raise _fail(self.source, f"length {name!r}: default outside its limits")
+            self.add_state(name, lo, hi, df, True)
+
+    def attach_joints(self, pending: list[tuple[str, dict[str, Any]]],
+                      angle_index: Mapping[str, int], length_index: Mapping[str, int],
+                      lengths: Sequence[Any]) -> dict[str, list[str]]:
+        """Create the joints of ``pending`` (:func:`_pending_joints`), each once its parent
+        exists (an angle's with its :class:`DofRow`); returns length name -> its joints."""
+        length_joints: dict[str, list[str]] = {str(ln["name"]): [] for ln in lengths}
+        progress = True
+        while pending and progress:
+            progress = False
+            rest = []
+            for kind, e in pending:
+                name = str(e["joint"] if kind == "length" else e["name"])
+                par = str(e.get("parent", ""))
+                if par not in self.joint_id:
+                    rest.append((kind, e))
+                    continue
+                ax = self.axis_of(e, name)
+                sign = float(e.get("sign", 1))
+                if sign not in (1.0, -1.0):
+                    raise _fail(self.source, f"joint {name!r}: sign must be 1 or -1")
+                if kind == "angle":
+                    self.add(name, par, _REVOLUTE[ax](), angle_index[name], sign)
+                    i = angle_index[name]
+                    row = DofRow(name, "angle", (name,),
+                                 f"{'+' if sign > 0 else '-'}{e['axis']}",
+                                 self.lower[i], self.upper[i], _angle_note(e))
+                    self.rows.append(row)
+                else:
+                    self.add(name, par, _PRISMATIC[ax](), length_index[e["_length"]], sign)
+                    length_joints[e["_length"]].append(name)
+                progress = True
+            pending = rest
+        if pending:
+            names = [str(e.get("joint", e.get("name"))) for _, e in pending]
+            raise _fail(self.source,
+                        f"joints with an undefined parent: {', '.join(names)}")
+        return length_joints
+
+    def add_length_rows(self, lengths: Sequence[Any], length_joints: Mapping[str, list[str]],
+                        length_index: Mapping[str, int]) -> None:
+        """One :class:`DofRow` per length (which must drive a joint)."""
+        for ln in lengths:
+            name = str(ln["name"])
+            if not length_joints[name]:
+                raise _fail(self.source, f"length {name!r} drives no joint")
+            i = length_index[name]
+            self.rows.append(DofRow(name, "length", tuple(length_joints[name]),
+                                    str(ln.get("segment", "")), self.lower[i], self.upper[i],
+                                    f"default {float(ln['default_m']):.3f} m"))
+
+    def drive_matrix(self) -> np.ndarray:
+        """``M`` ``(nq, n)``: ``q = M x`` (only 1-DoF joints)."""
+        model = self.model
+        nq, n = model.nq, len(self.state_names)
+        if nq != len(self.drives) or model.nv != nq:
+            raise _fail(self.source, "only 1-DoF joints are supported")
+        M = np.zeros((nq, n))
+        for k, (state, sign) in enumerate(self.drives):  # joint k+1 has q index k
+            M[model.joints[k + 1].idx_q, state] = sign
+        return M
+
+    def point_support(self, points: Mapping[str, Any]
+                      ) -> tuple[tuple[str, ...], tuple[int, ...], np.ndarray]:
+        """The point names, the joint of each and ``support`` ``(n_points, nv)`` bool
+        (joint velocity k moves point j)."""
+        model = self.model
+        point_names = tuple(points)
+        try:
+            point_joints = tuple(self.joint_id[str(points[p])] for p in point_names)
+        except KeyError as exc:
+            raise _fail(self.source, f"point refers to an unknown joint {exc}") from None
+        support = np.zeros((len(point_names), model.nv), dtype=bool)
+        for j, jid in enumerate(point_joints):
+            for s in model.supports[jid]:
+                if s > 0:
+                    support[j, model.joints[s].idx_v] = True
+        return point_names, point_joints, support
+
+
+def build_model(d: Mapping[str, Any], source: str = "<memory>") -> HumanModel:
+    """Build a :class:`HumanModel` from a parsed model table (see the shipped TOML)."""
+    margin, roots, angles, lengths, points = _read_tables(d, source)
+    b = _ModelBuilder(str(d.get("name", "human")), source)
+    n_root = b.add_roots(roots)
+    pending = _pending_joints(angles, lengths)
     angle_index = {str(a["name"]): n_root + i for i, a in enumerate(angles)}
     length_index = {
         str(ln["name"]): n_root + len(angles) + i for i, ln in enumerate(lengths)
     }
-    for a in angles:
-        name = str(a["name"])
-        state_names.append(name)
-        phys = bool(a.get("physiological", True))
-        m = margin if phys else 0.0
-        lo = math.radians(float(a["lower_deg"])) - m
-        hi = math.radians(float(a["upper_deg"])) + m
-        if not lo < hi:
-            raise _fail(source, f"angle {name!r}: lower limit is not below the upper one")
-        lower.append(lo)
-        upper.append(hi)
-        default_x.append(0.0)
-        observable.append(bool(a.get("observable", True)))
-    for ln in lengths:
-        name = str(ln["name"])
-        state_names.append(name)
-        lo, hi, df = float(ln["lower_m"]), float(ln["upper_m"]), float(ln["default_m"])
-        if not lo <= df <= hi:
-            raise _fail(source, f"length {name!r}: default outside its limits")
-        lower.append(lo)
-        upper.append(hi)
-        default_x.append(df)
-        observable.append(True)
+    b.add_angle_states(angles, margin)
+    b.add_length_states(lengths)
+    state_names = b.state_names
     if len(set(state_names)) != len(state_names):
         raise _fail(source, "state names are not unique")
-
-    length_joints: dict[str, list[str]] = {str(ln["name"]): [] for ln in lengths}
-    progress = True
-    while pending and progress:
-        progress = False
-        rest = []
-        for kind, e in pending:
-            name = str(e["joint"] if kind == "length" else e["name"])
-            par = str(e.get("parent", ""))
-            if par not in joint_id:
-                rest.append((kind, e))
-                continue
-            ax = axis_of(e, name)
-            sign = float(e.get("sign", 1))
-            if sign not in (1.0, -1.0):
-                raise _fail(source, f"joint {name!r}: sign must be 1 or -1")
-            if kind == "angle":
-                add(name, par, _REVOLUTE[ax](), angle_index[name], sign)
-                row = DofRow(name, "angle", (name,), f"{'+' if sign > 0 else '-'}{e['axis']}",
-                             lower[angle_index[name]], upper[angle_index[name]],
-                             _angle_note(e))
-                rows.append(row)
-            else:
-                add(name, par, _PRISMATIC[ax](), length_index[e["_length"]], sign)
-                length_joints[e["_length"]].append(name)
-            progress = True
-        pending = rest
-    if pending:
-        names = [str(e.get("joint", e.get("name"))) for _, e in pending]
-        raise _fail(source, f"joints with an undefined parent: {', '.join(names)}")
-    for ln in lengths:
-        name = str(ln["name"])
-        if not length_joints[name]:
-            raise _fail(source, f"length {name!r} drives no joint")
-        i = length_index[name]
-        rows.append(DofRow(name, "length", tuple(length_joints[name]), str(ln.get("segment", "")),
-                           lower[i], upper[i], f"default {float(ln['default_m']):.3f} m"))
-
-    nq, n = model.nq, len(state_names)
-    if nq != len(drives) or model.nv != nq:
-        raise _fail(source, "only 1-DoF joints are supported")
-    M = np.zeros((nq, n))
-    for k, (state, sign) in enumerate(drives):  # joint k+1 has q index k
-        M[model.joints[k + 1].idx_q, state] = sign
-    point_names = tuple(points)
-    try:
-        point_joints = tuple(joint_id[str(points[p])] for p in point_names)
-    except KeyError as exc:
-        raise _fail(source, f"point refers to an unknown joint {exc}") from None
-    support = np.zeros((len(point_names), model.nv), dtype=bool)
-    for j, jid in enumerate(point_joints):
-        for s in model.supports[jid]:
-            if s > 0:
-                support[j, model.joints[s].idx_v] = True
+    length_joints = b.attach_joints(pending, angle_index, length_index, lengths)
+    b.add_length_rows(lengths, length_joints, length_index)
+    M = b.drive_matrix()
+    point_names, point_joints, support = b.point_support(points)
     order = {name: i for i, name in enumerate(state_names)}
-    rows.sort(key=lambda r: order[r.state])
+    rows = sorted(b.rows, key=lambda r: order[r.state])
     segs = {str(ln["name"]): str(ln.get("segment", "")) for ln in lengths}
     return HumanModel(
-        name=model.name, source=source, state_names=tuple(state_names), n_root=n_root,
+        name=b.model.name, source=source, state_names=tuple(state_names), n_root=n_root,
         n_angles=len(angles), n_lengths=len(lengths), point_names=point_names,
-        lower=np.array(lower), upper=np.array(upper), default_x=np.array(default_x), M=M,
-        pin_model=model, point_joints=point_joints, support=support, dof_table=tuple(rows),
-        length_segments=segs, observable=np.array(observable, dtype=bool),
+        lower=np.array(b.lower), upper=np.array(b.upper), default_x=np.array(b.default_x),
+        M=M, pin_model=b.model, point_joints=point_joints, support=support,
+        dof_table=tuple(rows), length_segments=segs,
+        observable=np.array(b.observable, dtype=bool),
     )
 
 

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import json
 import re
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -103,20 +103,9 @@ def layout_for(
     return found
 
 
-def load_azure_csv(
-    path: str | Path,
-    *,
-    sdk_version: str | None = None,
-    body_id: int | None = None,
-    units: str | None = None,
-) -> SkeletonRecording:
-    """Read an azure-kinect-mkv-extractor CSV (layout in the module docstring).
-
-    Returns a SkeletonRecording: ``time_s`` ``(N,)`` = timestamp / 1e6 (camera clock),
-    ``positions_m`` ``(N, J, 3)`` metres (file mm unless ``units`` overrides), ``state`` the
-    confidence 0..3 (-1 without ``(c)`` columns).
-    """
-    p = Path(path)
+def _read_csv_table(p: Path) -> TextTable:
+    """The cells of an Azure CSV (``;`` or ``,`` as its first line has more of), its
+    header checked to start ``timestamp;body_idx``."""
     text = read_text(p)
     first = next((ln for ln in text.splitlines() if ln.strip()), "")
     delim = ";" if first.count(";") >= first.count(",") else ","
@@ -128,9 +117,16 @@ def load_azure_csv(
             "not an Azure Kinect CSV: the header must start 'timestamp;body_idx;' "
             f"(known formats: {', '.join(KNOWN_FORMATS)})",
         )
+    return table
+
+
+def _joint_columns(p: Path, header: Sequence[str]
+                   ) -> tuple[list[str], dict[tuple[str, str], int], int]:
+    """The joints of the header (file order), ``(joint, "c"|"x"|"y"|"z") -> column``, and
+    how many joints have a confidence column (all or none; every joint has x, y, z)."""
     joints: list[str] = []
     cols: dict[tuple[str, str], int] = {}
-    for i, name in enumerate(h[2:], start=2):
+    for i, name in enumerate(header[2:], start=2):
         m = _COL.match(name)
         if m is None:
             raise InputFileError(p, f"unexpected column {name!r} (expected 'JOINT (x)' etc.)")
@@ -152,9 +148,13 @@ def load_azure_csv(
         miss = [f"{j} (c)" for j in joints if (j, "c") not in cols]
         raise InputFileError(p, f"missing columns: {', '.join(miss[:6])} (confidence columns "
                              "are all or none)")
-    layout = layout_for(p, joints, sdk_version)
-    has_state = n_c == len(joints) and layout.state_kind != "none"
+    return joints, cols, n_c
 
+
+def _lines_with_a_body(p: Path, table: TextTable
+                       ) -> tuple[TextTable, np.ndarray, list[str]]:
+    """The table without its ``body_idx = -1`` lines (no body seen), the body index of each
+    line left, and the note counting the dropped lines (if any)."""
     bodies = integer_column(p, table, 1)
     notes: list[str] = []
     empty = bodies == -1
@@ -165,7 +165,50 @@ def load_azure_csv(
         raise InputFileError(p, "no body in any frame (every line has body_idx -1)")
     table = TextTable(table.header, [table.rows[i] for i in keep],
                       [table.lines[i] for i in keep], table.comments)
-    bodies = bodies[keep]
+    return table, bodies[keep], notes
+
+
+def _confidence_state(p: Path, sub: TextTable, cols: Mapping[tuple[str, str], int],
+                      joints: Sequence[str], order: Sequence[int], layout: JointLayout,
+                      has_state: bool, notes: list[str]) -> np.ndarray:
+    """``(n, J)`` int8 state of the lines ``sub`` in ``layout`` order: the confidence 0..3
+    of the ``(c)`` columns, or -1 (noted) without them."""
+    state = np.full((len(sub.rows), layout.n_joints), -1, dtype=np.int8)
+    if has_state:
+        conf = numeric_block(p, sub, [cols[(j, "c")] for j in joints])
+        ok = np.isfinite(conf) & np.isin(conf, (0.0, 1.0, 2.0, 3.0))
+        if not ok.all():
+            r, c = np.argwhere(~ok)[0]
+            raise InputFileError(
+                p, f"invalid confidence {sub.rows[r][cols[(joints[c], 'c')]]!r} at line "
+                   f"{sub.lines[r]}, column '{joints[c]} (c)' (expected 0, 1, 2 or 3)"
+            )
+        state[:, order] = conf.astype(np.int8)
+    else:
+        notes.append("no confidence columns: state unknown (-1)")
+    return state
+
+
+def load_azure_csv(
+    path: str | Path,
+    *,
+    sdk_version: str | None = None,
+    body_id: int | None = None,
+    units: str | None = None,
+) -> SkeletonRecording:
+    """Read an azure-kinect-mkv-extractor CSV (layout in the module docstring).
+
+    Returns a SkeletonRecording: ``time_s`` ``(N,)`` = timestamp / 1e6 (camera clock),
+    ``positions_m`` ``(N, J, 3)`` metres (file mm unless ``units`` overrides), ``state`` the
+    confidence 0..3 (-1 without ``(c)`` columns).
+    """
+    p = Path(path)
+    table = _read_csv_table(p)
+    joints, cols, n_c = _joint_columns(p, table.header)
+    layout = layout_for(p, joints, sdk_version)
+    has_state = n_c == len(joints) and layout.state_kind != "none"
+
+    table, bodies, notes = _lines_with_a_body(p, table)
     t_us = numeric_column(p, table, 0)
     t_all = t_us * 1e-6
     check_order(p, t_all, table.lines, "timestamp")
@@ -190,19 +233,7 @@ def load_azure_csv(
     xyz = np.full((len(sel), layout.n_joints, 3), np.nan)
     xyz[:, order, :] = block.reshape(len(sel), len(joints), 3)
     xyz = clean_positions(xyz, notes)
-    state = np.full((len(sel), layout.n_joints), -1, dtype=np.int8)
-    if has_state:
-        conf = numeric_block(p, sub, [cols[(j, "c")] for j in joints])
-        ok = np.isfinite(conf) & np.isin(conf, (0.0, 1.0, 2.0, 3.0))
-        if not ok.all():
-            r, c = np.argwhere(~ok)[0]
-            raise InputFileError(
-                p, f"invalid confidence {sub.rows[r][cols[(joints[c], 'c')]]!r} at line "
-                   f"{sub.lines[r]}, column '{joints[c]} (c)' (expected 0, 1, 2 or 3)"
-            )
-        state[:, order] = conf.astype(np.int8)
-    else:
-        notes.append("no confidence columns: state unknown (-1)")
+    state = _confidence_state(p, sub, cols, joints, order, layout, has_state, notes)
     if units is not None and unit_name != "mm":
         notes.append(f"units {unit_name!r} used instead of the file's mm")
     check_skeleton(p, layout, xyz, unit_name, notes)

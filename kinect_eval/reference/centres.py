@@ -644,6 +644,137 @@ def _measurements_mm(
     return values, defaulted
 
 
+def _check_options(hip_method: str, fill_gaps_max_s: float) -> None:
+    """:func:`reference_joint_centres`'s ``hip_method`` and ``fill_gaps_max_s``."""
+    if hip_method not in HIP_METHODS:
+        raise KinectEvalError(
+            f"unknown hip method {hip_method!r}; choose one of {', '.join(HIP_METHODS)}"
+        )
+    if not (np.isfinite(fill_gaps_max_s) and fill_gaps_max_s >= 0):
+        raise KinectEvalError(f"gap length {fill_gaps_max_s!r} s must be >= 0")
+
+
+def _landmark_positions(markers: MarkerRecording, marker_set: MarkerSet,
+                        fill_gaps_max_s: float, notes: list[str]) -> dict[str, np.ndarray]:
+    """Landmark -> ``(N, 3)`` metres for the set's required landmarks: invalid samples NaN,
+    gaps up to ``fill_gaps_max_s`` filled (> 0; the filled share noted in ``notes``), a
+    virtual landmark the mean of its markers (NaN where one of them is missing)."""
+    landmarks = marker_set.required_landmarks()
+    labels = marker_set.required_labels()
+    idx = [markers.labels.index(lab) for lab in labels]
+    pos = np.array(markers.positions_m[:, idx, :], dtype=float)
+    valid = np.asarray(markers.valid, dtype=bool)
+    if valid.shape == markers.positions_m.shape[:2]:
+        pos[~valid[:, idx]] = np.nan
+    if fill_gaps_max_s > 0:
+        pos, share = fill_gaps(pos, markers.time_s, fill_gaps_max_s)
+        notes.append(
+            f"gap filling: {100.0 * share:.2f} % of the needed marker samples were filled by "
+            f"a cubic spline (gaps up to {fill_gaps_max_s:g} s)"
+        )
+    col = {lab: i for i, lab in enumerate(labels)}
+    return {k: pos[:, [col[lab] for lab in marker_set.labels_of(k)], :].mean(axis=1)
+            for k in landmarks}
+
+
+@dataclass
+class _Centres:
+    """The joint centres of one recording while :func:`reference_joint_centres` computes
+    them: ``lm`` landmark -> ``(N, 3)`` positions, ``out`` joint -> ``(N, 3)`` centre (m),
+    ``undefined`` joint -> the landmarks (or centres) the set lacks for it."""
+
+    lm: Mapping[str, np.ndarray]
+    nan3: np.ndarray  # (N, 3) NaN: the centre of an undefined joint
+    out: dict[str, np.ndarray] = field(default_factory=dict)
+    undefined: dict[str, list[str]] = field(default_factory=dict)
+
+    def need(self, joint: str, *keys: str) -> bool:
+        """True when every landmark of ``keys`` is there; else ``joint`` is undefined (NaN,
+        the missing keys recorded for its note)."""
+        miss = [k for k in keys if k not in self.lm]
+        if miss:
+            self.undefined[joint] = miss
+            self.out[joint] = self.nan3.copy()
+            return False
+        return True
+
+
+def _pelvis_and_hips(c: _Centres, marker_set: MarkerSet, hip_method: str) -> None:
+    """The hip centres (``hip_method``'s regression) and the spine base between them."""
+    lm, out = c.lm, c.out
+    if marker_set.has_pelvis:
+        psis_mid = (midpoint(lm["psis_l"], lm["psis_r"]) if marker_set.has_psis
+                    else lm["sacrum"])
+        hip_fn = hip_bell if hip_method == "bell" else hip_harrington
+        out["hip_l"], out["hip_r"] = hip_fn(lm["asis_l"], lm["asis_r"], psis_mid)
+        out["spine_base"] = spine_base(out["hip_l"], out["hip_r"])
+    else:
+        for j in ("hip_l", "hip_r", "spine_base"):
+            c.need(j, "asis_l", "asis_r", "psis_l/psis_r or sacrum")
+
+
+def _trunk_head_and_shoulders(c: _Centres, notes: list[str]) -> None:
+    """Neck, head and shoulders (Rab's rule; from one acromion, noted, when a side lacks
+    its own)."""
+    lm, out = c.lm, c.out
+    if c.need("neck", "c7", "clav"):
+        out["neck"] = neck(lm["c7"], lm["clav"])
+    if c.need("head", "head_front_l", "head_front_r", "head_back_l", "head_back_r"):
+        out["head"] = head(lm["head_front_l"], lm["head_front_r"],
+                           lm["head_back_l"], lm["head_back_r"])
+    axis = ("c7", "clav", "t10", "strn")
+    if all(k in lm for k in ("acromion_l", "acromion_r", *axis)):
+        out["shoulder_l"], out["shoulder_r"] = shoulder_rab(
+            lm["acromion_l"], lm["acromion_r"], *(lm[k] for k in axis))
+    else:
+        for s in ("l", "r"):
+            if c.need(f"shoulder_{s}", f"acromion_{s}", *axis):
+                out[f"shoulder_{s}"] = shoulder_one_acromion(lm[f"acromion_{s}"],
+                                                             *(lm[k] for k in axis))
+                notes.append(
+                    f"shoulder_{s}: one acromion marker; the bi-acromial width of Rab's rule "
+                    "is taken as twice its distance from the trunk axis "
+                    "(kinect_eval.reference.centres.shoulder_one_acromion)")
+
+
+def _limb_centres(c: _Centres, marker_set: MarkerSet, s: str,
+                  meas: Mapping[str, float]) -> None:
+    """Wrist, knee, ankle, elbow and foot of side ``s`` (``"l"``/``"r"``): midpoints of the
+    medial and lateral markers, or the Plug-in Gait-style fallback with the widths of
+    ``meas`` (mm) where the set has no medial marker."""
+    lm, out, undefined, need = c.lm, c.out, c.undefined, c.need
+    dia = meas["marker_diameter_mm"]
+    if need(f"wrist_{s}", f"wrist_radial_{s}", f"wrist_ulnar_{s}"):
+        out[f"wrist_{s}"] = midpoint(lm[f"wrist_radial_{s}"], lm[f"wrist_ulnar_{s}"])
+    # knee (the fallback needs this side's hip centre)
+    if marker_set.has_medial_for("knee", s):
+        if need(f"knee_{s}", f"knee_lat_{s}", f"knee_med_{s}"):
+            out[f"knee_{s}"] = midpoint(lm[f"knee_lat_{s}"], lm[f"knee_med_{s}"])
+    elif need(f"knee_{s}", f"knee_lat_{s}", f"thigh_{s}", *_defined(undefined, f"hip_{s}")):
+        out[f"knee_{s}"] = knee_no_medial(
+            out[f"hip_{s}"], lm[f"knee_lat_{s}"], lm[f"thigh_{s}"],
+            plugin_gait_offset_m(meas["knee_width_mm"], dia))
+    # ankle (the fallback needs this side's knee centre)
+    if marker_set.has_medial_for("ankle", s):
+        if need(f"ankle_{s}", f"ankle_lat_{s}", f"ankle_med_{s}"):
+            out[f"ankle_{s}"] = midpoint(lm[f"ankle_lat_{s}"], lm[f"ankle_med_{s}"])
+    elif need(f"ankle_{s}", f"ankle_lat_{s}", f"tibia_{s}", *_defined(undefined, f"knee_{s}")):
+        out[f"ankle_{s}"] = ankle_no_medial(
+            out[f"knee_{s}"], lm[f"ankle_lat_{s}"], lm[f"tibia_{s}"],
+            plugin_gait_offset_m(meas["ankle_width_mm"], dia))
+    # elbow (the fallback needs this side's shoulder and wrist centres)
+    if marker_set.has_medial_for("elbow", s):
+        if need(f"elbow_{s}", f"elbow_lat_{s}", f"elbow_med_{s}"):
+            out[f"elbow_{s}"] = midpoint(lm[f"elbow_lat_{s}"], lm[f"elbow_med_{s}"])
+    elif need(f"elbow_{s}", f"elbow_lat_{s}",
+              *_defined(undefined, f"shoulder_{s}", f"wrist_{s}")):
+        out[f"elbow_{s}"] = elbow_no_medial(
+            out[f"shoulder_{s}"], lm[f"elbow_lat_{s}"], out[f"wrist_{s}"],
+            plugin_gait_offset_m(meas["elbow_width_mm"], dia), s)
+    if need(f"foot_{s}", f"toe_{s}"):
+        out[f"foot_{s}"] = foot(lm[f"toe_{s}"])
+
+
 def reference_joint_centres(
     markers: MarkerRecording,
     marker_set: MarkerSet,
@@ -678,115 +809,25 @@ def reference_joint_centres(
     geometry is undefined). ``notes`` carry the warnings: medial markers missing and the
     approximation used, landmarks the set does not define, gap filling.
     """
-    if hip_method not in HIP_METHODS:
-        raise KinectEvalError(
-            f"unknown hip method {hip_method!r}; choose one of {', '.join(HIP_METHODS)}"
-        )
-    if not (np.isfinite(fill_gaps_max_s) and fill_gaps_max_s >= 0):
-        raise KinectEvalError(f"gap length {fill_gaps_max_s!r} s must be >= 0")
+    _check_options(hip_method, fill_gaps_max_s)
     marker_set.check(markers)
     notes: list[str] = []
     n = markers.n_frames
-    landmarks = marker_set.required_landmarks()
-    labels = marker_set.required_labels()
-    idx = [markers.labels.index(lab) for lab in labels]
-    pos = np.array(markers.positions_m[:, idx, :], dtype=float)
-    valid = np.asarray(markers.valid, dtype=bool)
-    if valid.shape == markers.positions_m.shape[:2]:
-        pos[~valid[:, idx]] = np.nan
-    if fill_gaps_max_s > 0:
-        pos, share = fill_gaps(pos, markers.time_s, fill_gaps_max_s)
-        notes.append(
-            f"gap filling: {100.0 * share:.2f} % of the needed marker samples were filled by "
-            f"a cubic spline (gaps up to {fill_gaps_max_s:g} s)"
-        )
-    col = {lab: i for i, lab in enumerate(labels)}
-    # a virtual landmark is the mean of its markers (NaN where one of them is missing)
-    lm = {k: pos[:, [col[lab] for lab in marker_set.labels_of(k)], :].mean(axis=1)
-          for k in landmarks}
-    nan3 = np.full((n, 3), np.nan)
-    out: dict[str, np.ndarray] = {}
-    undefined: dict[str, list[str]] = {}
-
-    def need(joint: str, *keys: str) -> bool:
-        miss = [k for k in keys if k not in lm]
-        if miss:
-            undefined[joint] = miss
-            out[joint] = nan3.copy()
-            return False
-        return True
-
-    # pelvis and hips
-    if marker_set.has_pelvis:
-        psis_mid = (midpoint(lm["psis_l"], lm["psis_r"]) if marker_set.has_psis
-                    else lm["sacrum"])
-        hip_fn = hip_bell if hip_method == "bell" else hip_harrington
-        out["hip_l"], out["hip_r"] = hip_fn(lm["asis_l"], lm["asis_r"], psis_mid)
-        out["spine_base"] = spine_base(out["hip_l"], out["hip_r"])
-    else:
-        for j in ("hip_l", "hip_r", "spine_base"):
-            need(j, "asis_l", "asis_r", "psis_l/psis_r or sacrum")
-
-    # trunk, head
-    if need("neck", "c7", "clav"):
-        out["neck"] = neck(lm["c7"], lm["clav"])
-    if need("head", "head_front_l", "head_front_r", "head_back_l", "head_back_r"):
-        out["head"] = head(lm["head_front_l"], lm["head_front_r"],
-                           lm["head_back_l"], lm["head_back_r"])
-    axis = ("c7", "clav", "t10", "strn")
-    if all(k in lm for k in ("acromion_l", "acromion_r", *axis)):
-        out["shoulder_l"], out["shoulder_r"] = shoulder_rab(
-            lm["acromion_l"], lm["acromion_r"], *(lm[k] for k in axis))
-    else:
-        for s in ("l", "r"):
-            if need(f"shoulder_{s}", f"acromion_{s}", *axis):
-                out[f"shoulder_{s}"] = shoulder_one_acromion(lm[f"acromion_{s}"],
-                                                             *(lm[k] for k in axis))
-                notes.append(
-                    f"shoulder_{s}: one acromion marker; the bi-acromial width of Rab's rule "
-                    "is taken as twice its distance from the trunk axis "
-                    "(kinect_eval.reference.centres.shoulder_one_acromion)")
-
+    lm = _landmark_positions(markers, marker_set, fill_gaps_max_s, notes)
+    c = _Centres(lm, np.full((n, 3), np.nan))
+    _pelvis_and_hips(c, marker_set, hip_method)
+    _trunk_head_and_shoulders(c, notes)
     meas, defaulted = _measurements_mm(measurements)
-    dia = meas["marker_diameter_mm"]
     for s in ("l", "r"):
-        if need(f"wrist_{s}", f"wrist_radial_{s}", f"wrist_ulnar_{s}"):
-            out[f"wrist_{s}"] = midpoint(lm[f"wrist_radial_{s}"], lm[f"wrist_ulnar_{s}"])
-        # knee (the fallback needs this side's hip centre)
-        if marker_set.has_medial_for("knee", s):
-            if need(f"knee_{s}", f"knee_lat_{s}", f"knee_med_{s}"):
-                out[f"knee_{s}"] = midpoint(lm[f"knee_lat_{s}"], lm[f"knee_med_{s}"])
-        elif need(f"knee_{s}", f"knee_lat_{s}", f"thigh_{s}", *_defined(undefined, f"hip_{s}")):
-            out[f"knee_{s}"] = knee_no_medial(
-                out[f"hip_{s}"], lm[f"knee_lat_{s}"], lm[f"thigh_{s}"],
-                plugin_gait_offset_m(meas["knee_width_mm"], dia))
-        # ankle (the fallback needs this side's knee centre)
-        if marker_set.has_medial_for("ankle", s):
-            if need(f"ankle_{s}", f"ankle_lat_{s}", f"ankle_med_{s}"):
-                out[f"ankle_{s}"] = midpoint(lm[f"ankle_lat_{s}"], lm[f"ankle_med_{s}"])
-        elif need(f"ankle_{s}", f"ankle_lat_{s}", f"tibia_{s}", *_defined(undefined, f"knee_{s}")):
-            out[f"ankle_{s}"] = ankle_no_medial(
-                out[f"knee_{s}"], lm[f"ankle_lat_{s}"], lm[f"tibia_{s}"],
-                plugin_gait_offset_m(meas["ankle_width_mm"], dia))
-        # elbow (the fallback needs this side's shoulder and wrist centres)
-        if marker_set.has_medial_for("elbow", s):
-            if need(f"elbow_{s}", f"elbow_lat_{s}", f"elbow_med_{s}"):
-                out[f"elbow_{s}"] = midpoint(lm[f"elbow_lat_{s}"], lm[f"elbow_med_{s}"])
-        elif need(f"elbow_{s}", f"elbow_lat_{s}",
-                  *_defined(undefined, f"shoulder_{s}", f"wrist_{s}")):
-            out[f"elbow_{s}"] = elbow_no_medial(
-                out[f"shoulder_{s}"], lm[f"elbow_lat_{s}"], out[f"wrist_{s}"],
-                plugin_gait_offset_m(meas["elbow_width_mm"], dia), s)
-        if need(f"foot_{s}", f"toe_{s}"):
-            out[f"foot_{s}"] = foot(lm[f"toe_{s}"])
+        _limb_centres(c, marker_set, s, meas)
 
-    notes += _fallback_notes(marker_set, meas, defaulted, out, lm, undefined)
-    for joint, miss in undefined.items():
+    notes += _fallback_notes(marker_set, meas, defaulted, c.out, lm, c.undefined)
+    for joint, miss in c.undefined.items():
         notes.append(
             f"{joint}: marker set {marker_set.name!r} defines no {', '.join(miss)}; "
             f"{joint} is NaN"
         )
-    positions = np.stack([out[j] for j in REFERENCE_JOINTS], axis=1)
+    positions = np.stack([c.out[j] for j in REFERENCE_JOINTS], axis=1)
     return JointCentres(
         names=REFERENCE_JOINTS,
         time_s=np.asarray(markers.time_s, dtype=float),

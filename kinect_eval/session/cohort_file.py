@@ -73,11 +73,8 @@ def _subject_id(ck: _Checker, v: Any, path: str) -> str | None:
     return v
 
 
-def load_cohort(path: str | Path) -> Cohort:
-    """Parse and check a cohort manifest (a ``cohort.toml`` or the folder holding one).
-
-    Session folders are resolved relative to the manifest's folder and must hold a
-    ``session.toml``; subjects are sorted by id; duplicate ids and sessions are refused."""
+def _read_cohort_file(path: str | Path) -> tuple[Path, dict[str, Any]]:
+    """The resolved manifest path (``path`` or its ``cohort.toml``) and its parsed table."""
     given = Path(path)
     mpath = cohort_path_of(given)
     if not mpath.exists():
@@ -87,17 +84,12 @@ def load_cohort(path: str | Path) -> Cohort:
         data = read_toml(mpath)
     except KinectEvalError as exc:
         raise CohortError(str(exc)) from None
-    mpath = mpath.resolve()
-    root = mpath.parent
-    ck = _Checker(str(mpath))
-    ck.unknown_keys(data, _TOP, "")
-    if "schema_version" not in data:
-        ck.add("schema_version", f"missing (required; this version reads {SCHEMA_VERSION})")
-    elif data["schema_version"] != SCHEMA_VERSION:
-        ck.add("schema_version", f"this version reads {SCHEMA_VERSION}, not "
-                                 f"{data['schema_version']!r}")
-    name = ck.string(data, "name", "", required=False) or root.name
+    return mpath.resolve(), data
 
+
+def _statistics(ck: _Checker, data: Mapping[str, Any]) -> tuple[int, int, float]:
+    """``[statistics]``: the bootstrap seed, its number of resamples and the confidence
+    level (defaults 0, 2000, 0.95; a bad value is a problem and keeps the default)."""
     seed, n_boot, conf = 0, 2000, 0.95
     st = ck.table(data, "statistics", "", required=False)
     if st is not None:
@@ -122,7 +114,12 @@ def load_cohort(path: str | Path) -> Cohort:
                 ck.add("statistics.confidence", f"must be in [0.5, 1), got {c}")
             elif c is not None:
                 conf = float(c)
+    return seed, n_boot, conf
 
+
+def _glob_sessions(ck: _Checker, data: Mapping[str, Any], root: Path) -> dict[str, Path]:
+    """``glob``: subject id (folder name) -> resolved session folder, for each folder under
+    ``root`` matching it that holds a ``session.toml`` (none without ``glob``)."""
     found: dict[str, Path] = {}
     glob = ck.string(data, "glob", "", required=False)
     if glob is not None:
@@ -131,7 +128,14 @@ def load_cohort(path: str | Path) -> Cohort:
             ck.add("glob", f"{glob!r} matches no folder holding a session.toml under {root}")
         for p in matches:
             found[p.name] = p.resolve()
+    return found
 
+
+def _listed_subjects(ck: _Checker, data: Mapping[str, Any], root: Path,
+                     found: Mapping[str, Path]) -> dict[str, tuple[Path, dict[str, Any]]]:
+    """``[[subjects]]``: subject id -> (session folder, covariates) for each good table (a
+    session given relative to ``root``, else the folder ``glob`` found, else ``root/<id>``);
+    a bad one is a problem and left out."""
     listed: dict[str, tuple[Path, dict[str, Any]]] = {}
     subjects = data.get("subjects", [])
     if not isinstance(subjects, list) or not all(isinstance(s, dict) for s in subjects):
@@ -162,7 +166,15 @@ def load_cohort(path: str | Path) -> Cohort:
             continue
         cov = {k: _covariate(ck, tab[k], k, where) for k in COVARIATES if k in tab}
         listed[sid] = (folder, {k: v for k, v in cov.items() if v is not None})
+    return listed
 
+
+def _cohort_sessions(ck: _Checker, found: Mapping[str, Path],
+                     listed: Mapping[str, tuple[Path, dict[str, Any]]]
+                     ) -> dict[str, CohortSession]:
+    """The sessions ``glob`` found and those ``[[subjects]]`` lists (a listed subject's
+    covariates); a listed session other than the one the glob found, or two subjects with
+    one session, is a problem."""
     sessions: dict[str, CohortSession] = {}
     for sid, p in found.items():
         sessions[sid] = CohortSession(sid, p, {})
@@ -177,6 +189,28 @@ def load_cohort(path: str | Path) -> Cohort:
             ck.add("subjects", f"subjects {by_path[s.path]!r} and {sid!r} name the same "
                                f"session {s.path}")
         by_path[s.path] = sid
+    return sessions
+
+
+def load_cohort(path: str | Path) -> Cohort:
+    """Parse and check a cohort manifest (a ``cohort.toml`` or the folder holding one).
+
+    Session folders are resolved relative to the manifest's folder and must hold a
+    ``session.toml``; subjects are sorted by id; duplicate ids and sessions are refused."""
+    mpath, data = _read_cohort_file(path)
+    root = mpath.parent
+    ck = _Checker(str(mpath))
+    ck.unknown_keys(data, _TOP, "")
+    if "schema_version" not in data:
+        ck.add("schema_version", f"missing (required; this version reads {SCHEMA_VERSION})")
+    elif data["schema_version"] != SCHEMA_VERSION:
+        ck.add("schema_version", f"this version reads {SCHEMA_VERSION}, not "
+                                 f"{data['schema_version']!r}")
+    name = ck.string(data, "name", "", required=False) or root.name
+    seed, n_boot, conf = _statistics(ck, data)
+    found = _glob_sessions(ck, data, root)
+    listed = _listed_subjects(ck, data, root, found)
+    sessions = _cohort_sessions(ck, found, listed)
     if not sessions and not ck.problems:
         ck.add("", "lists no session (give glob = \"S*\" or [[subjects]] tables)")
     if ck.problems:
