@@ -249,30 +249,79 @@ def simulate_camera(
     start_delay_s: tuple[float, float],
     stop_early_s: tuple[float, float],
 ) -> CameraTrial:
-    """One camera's recording of one trial (see the module docstring)."""
+    """One camera's recording of one trial (see the module docstring).
+
+    The stages draw, in this order, from the trial's camera stream (``stream(seed, "camera",
+    cam.id, trial_id)``): the sampling window, the slow errors, the segment lengths, the white
+    jitter and glitches, the clock jitter and the lost frames; the pelvis errors, the side-view
+    swaps and the loss bursts have streams of their own.
+    """
     rng = stream(seed, "camera", cam.id, trial_id)
-    dirs = _directions(model, stream(seed, "camera-directions", cam.id))
+    dirs = _bias_directions(seed, cam, model)
+    instants = _sample_instants(rng, timing, rate_hz, start_delay_s, stop_early_s)
+    pose = pose_at(subject, timing, instants)
+    truth = pose.joints_m
+    occ_s, phi, gain = _view_and_gain(pose, cam, model, rate_hz=rate_hz, distance_m=distance_m)
+    q = _targets(rng, seed, trial_id, pose, cam, model, dirs, gain, rate_hz)
+    est = _impose_lengths(rng, q, truth, model, rate_hz)
+    cam_xyz, gl = _camera_frame_noise(rng, est, cam, model, distance_m)
+    # Kinect 2 tracking state: Inferred (1) where occluded, else Tracked (2)
+    state_c = np.where(occ_s > model.inferred_threshold, 1, 2).astype(np.int8)
+    back, n_swapped = _mirror_back_views(cam_xyz, state_c, phi, model)
+    episodes: list[tuple[int, int, str]] = []
+    if model.swap_rate_per_min > 0:
+        episodes = swap_episodes(stream(seed, "camera-swaps", cam.id, trial_id), phi, back,
+                                 model, rate_hz)
+        n_swapped += _apply_swaps(cam_xyz, state_c, episodes)
+    pos = _to_layout(cam_xyz, layout, cam, pose)
+    state = _layout_state(state_c, layout, model)
+    stamps, keep, n_burst = _clock_and_losses(rng, seed, trial_id, cam, instants, model,
+                                              rate_hz=rate_hz, offset_s=offset_s)
+    return CameraTrial(
+        sensor_id=cam.id, layout=layout, time_s=stamps, instant_s=instants[keep],
+        positions_m=pos[keep], state=state[keep], truth_m=truth[keep], occluded=occ_s[keep],
+        offset_s=float(offset_s), n_lost=int((~keep).sum()), n_swapped=n_swapped,
+        n_glitches=int(gl[keep].sum()),
+        swap_episodes=tuple((float(instants[a]), float(instants[b - 1]), kind)
+                            for a, b, kind in episodes),
+        n_burst_lost=n_burst,
+    )
+
+
+def _bias_directions(seed: int, cam: CameraPose, model: SensorModel) -> dict[str, np.ndarray]:
+    """Unit bias direction ``(3,)`` of every joint, in the frame of :func:`_bias_frame`: drawn
+    per camera, or, with the ``camera`` and ``world`` bias frames, per sensor model: one
+    direction per joint for every camera of the model, the same in each camera's own axes
+    ("camera": a tracker's error in its image/depth axes) or the same in the lab for every
+    camera ("world": the cameras agree, fusion cannot average it)."""
     if model.bias_frame in ("camera", "world"):
-        # one direction per joint for every camera of the model: the same in each camera's
-        # own axes ("camera": a tracker's error in its image/depth axes), or the same in
-        # the lab for every camera ("world": the cameras agree, fusion cannot average it)
-        dirs = _directions(model, stream(seed, "model-directions", model.name))
+        return _directions(model, stream(seed, "model-directions", model.name))
+    return _directions(model, stream(seed, "camera-directions", cam.id))
+
+
+def _sample_instants(rng: np.random.Generator, timing: TaskTiming, rate_hz: float,
+                     start_delay_s: tuple[float, float], stop_early_s: tuple[float, float]
+                     ) -> np.ndarray:
+    """``(K,)`` s: the camera's sampling instants on the mocap clock, a regular ``rate_hz``
+    grid starting U(start_delay_s) after the mocap and stopping U(stop_early_s) before it."""
     t0 = rng.uniform(*start_delay_s)
     t1 = timing.duration_s - rng.uniform(*stop_early_s)
-    instants = t0 + np.arange(int(np.floor((t1 - t0) * rate_hz)) + 1) / rate_hz
-    pose = pose_at(subject, timing, instants)
-    n, nj = instants.size, len(TRUTH_JOINTS)
-    truth = pose.joints_m
-    table = model.joint_error_at(cam.placement_deg)
-    fr = rate_hz
+    return t0 + np.arange(int(np.floor((t1 - t0) * rate_hz)) + 1) / rate_hz
 
-    # occlusion (and joints outside the field of view), view angle, depth
+
+def _view_and_gain(pose: Pose, cam: CameraPose, model: SensorModel, *, rate_hz: float,
+                   distance_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Occlusion (and joints outside the field of view), view angle and depth:
+    ``(occ_s (K, 24) smoothed occlusion 0..1, phi (K,) view angle rad, gain (K, 24))``, the
+    slow error's gain from the view angle, the depth (against ``distance_m``) and the
+    occlusion."""
+    truth = pose.joints_m
     occ_b = occlusion(pose, cam.position_m, model.occlusion_torso_radius_m,
                       model.occlusion_limb_radius_m)
     if model.fov_deg is not None:
         occ_b |= outside_fov(cam, truth, model.fov_deg)
     occ = occ_b.astype(float)
-    occ_s = _first_order(occ, model.occlusion_smoothing_s * fr)
+    occ_s = _first_order(occ, model.occlusion_smoothing_s * rate_hz)
     phi = view_angle(pose, cam.position_m)
     depth = np.linalg.norm(truth - cam.position_m, axis=2)                # (N, J)
     g_angle = 1.0 + model.angle_gain * (np.abs(np.sin(phi)) - abs(np.sin(cam.placement_deg
@@ -280,21 +329,30 @@ def simulate_camera(
     gain = (np.clip(g_angle, 0.3, 3.0)[:, None]
             * np.clip(1.0 + model.depth_gain_per_m * (depth - distance_m), 0.3, 3.0)
             * (1.0 + (model.occlusion_gain - 1.0) * occ_s))
+    return occ_s, phi, gain
 
-    # systematic bias + slow error -> targets q
-    slow = lowpass_noise(rng, (n, nj, 3), model.slow_tau_s * fr)
-    zc = lowpass_noise(rng, (n, len(_CHAINS)), model.envelope_tau_s * fr)
+
+def _targets(rng: np.random.Generator, seed: int, trial_id: str, pose: Pose, cam: CameraPose,
+             model: SensorModel, dirs: dict[str, np.ndarray], gain: np.ndarray, rate_hz: float
+             ) -> np.ndarray:
+    """``(K, 24, 3)`` lab m: each joint's target, the truth plus its systematic bias and slow
+    error (amplitude x log-normal envelope per chain x ``gain``)."""
+    truth = pose.joints_m
+    n, nj = truth.shape[0], len(TRUTH_JOINTS)
+    table = model.joint_error_at(cam.placement_deg)
+    slow = lowpass_noise(rng, (n, nj, 3), model.slow_tau_s * rate_hz)
+    zc = lowpass_noise(rng, (n, len(_CHAINS)), model.envelope_tau_s * rate_hz)
     chain_names = list(_CHAINS)
     q = truth.copy()
     # the pelvis (spine base and hips) moves as one: a common error that leaves the body
     # frame alone; the spine base itself only carries the tracker's anatomical offset
-    pelvis_err = lowpass_noise(rng, (n, 3), model.slow_tau_s * fr) * model.pelvis_slow_m
+    pelvis_err = lowpass_noise(rng, (n, 3), model.slow_tau_s * rate_hz) * model.pelvis_slow_m
     spine = truth[:, TRUTH_JOINTS.index("neck")] - truth[:, TRUTH_JOINTS.index("spine_base")]
     spine_dir = spine / np.linalg.norm(spine, axis=1, keepdims=True)
     pelvis_own = model.pelvis_error_m[0] > 0 or model.pelvis_error_m[1] > 0
     if pelvis_own:   # stress profiles: each pelvis joint's own error, as large as any joint's
         pel_slow = lowpass_noise(stream(seed, "camera-pelvis", cam.id, trial_id), (n, 3, 3),
-                                 model.slow_tau_s * fr)
+                                 model.slow_tau_s * rate_hz)
     for j, name in enumerate(TRUTH_JOINTS):
         if pelvis_own and name in _PELVIS:
             k = _PELVIS.index(name)
@@ -308,36 +366,49 @@ def simulate_camera(
             continue
         if name.startswith("hip_"):
             q[:, j] += pelvis_err
+        m, sd, tail = table.get(name, (model.other_bias_m, model.other_slow_m, 0.3))
         if name == "neck":
             # the tracker's neck sits on the trunk axis, higher or lower than the mid C7-CLAV:
             # bias and most of the slow error along the trunk (so the body frame stays put)
-            m, sd, tail = table.get(name, (model.other_bias_m, model.other_slow_m, 0.3))
             env = np.exp(tail * zc[:, chain_names.index("trunk")] - tail * tail)
             along = m + sd * gain[:, j] * env * slow[:, j, 0] * np.sqrt(3.0) * 0.9
             q[:, j] += along[:, None] * spine_dir + (0.25 * sd * gain[:, j] * env)[:, None] \
                 * slow[:, j]
             continue
-        else:
-            m, sd, tail = table.get(name, (model.other_bias_m, model.other_slow_m, 0.3))
-            seg = pose.frames[_SEG_OF[name]]
-            if name.startswith("hip_"):
-                # along the hip axis only (wider / narrower): the body frame's x axis keeps
-                # its direction; the height of the hips comes with the spine-base offset
-                u = np.einsum("nij,j->ni", seg, _prior(model, name))
-            else:
-                dvec = np.einsum("nij,j->ni", _bias_frame(model, pose, cam, name), dirs[name])
-                to_cam = cam.position_m - truth[:, j]
-                to_cam /= np.linalg.norm(to_cam, axis=1, keepdims=True)
-                u = dvec + model.toward_camera_weight * to_cam
-            u /= np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-9)
-            bias = m * u
+        bias = m * _bias_unit(model, pose, cam, name, dirs[name], truth[:, j])
         env = np.exp(tail * zc[:, chain_names.index(_CHAIN_OF[name])] - tail * tail)
         q[:, j] += bias + (sd * gain[:, j] * env)[:, None] * slow[:, j]
+    return q
 
-    # the tracker's segment lengths, imposed down the tree
+
+def _bias_unit(model: SensorModel, pose: Pose, cam: CameraPose, name: str,
+               direction: np.ndarray, truth_j: np.ndarray) -> np.ndarray:
+    """``(K, 3)`` unit lab direction of the systematic bias of joint ``name`` (not the spine
+    base or the neck), whose true positions are ``truth_j`` ``(K, 3)``: a hip's along the hip
+    axis only (wider / narrower: the body frame's x axis keeps its direction; the height of the
+    hips comes with the spine-base offset); any other joint's ``direction`` ``(3,)`` (fixed in
+    the frame of :func:`_bias_frame`) mixed with a pull towards the camera."""
+    if name.startswith("hip_"):
+        u = np.einsum("nij,j->ni", pose.frames[_SEG_OF[name]], _prior(model, name))
+    else:
+        dvec = np.einsum("nij,j->ni", _bias_frame(model, pose, cam, name), direction)
+        to_cam = cam.position_m - truth_j
+        to_cam /= np.linalg.norm(to_cam, axis=1, keepdims=True)
+        u = dvec + model.toward_camera_weight * to_cam
+    u /= np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-9)
+    return u
+
+
+def _impose_lengths(rng: np.random.Generator, q: np.ndarray, truth: np.ndarray,
+                    model: SensorModel, rate_hz: float) -> np.ndarray:
+    """``(K, 24, 3)`` lab m: the targets ``q`` with the tracker's own segment lengths (true +
+    bias + slow variation, from the ``(K, 24, 3)`` ``truth``) imposed down the tree, each
+    joint placed on the line from its (estimated) parent towards its target; a hand follows
+    its wrist."""
+    n = q.shape[0]
     est = q.copy()
-    zl = lowpass_noise(rng, (n, len(SEGMENTS)), model.length_tau_s * fr)
-    zle = lowpass_noise(rng, (n, len(SEGMENTS)), model.envelope_tau_s * fr)
+    zl = lowpass_noise(rng, (n, len(SEGMENTS)), model.length_tau_s * rate_hz)
+    zle = lowpass_noise(rng, (n, len(SEGMENTS)), model.envelope_tau_s * rate_hz)
     seg_names = list(SEGMENTS)
     for child, segname, parent in _TREE:
         jc, jp = TRUTH_JOINTS.index(child), TRUTH_JOINTS.index(parent)
@@ -353,8 +424,16 @@ def simulate_camera(
         if child.startswith("wrist"):          # the hand follows its wrist
             jh = TRUTH_JOINTS.index("hand" + child[-2:])
             est[:, jh] += shift
+    return est
 
-    # camera frame, white jitter, glitches
+
+def _camera_frame_noise(rng: np.random.Generator, est: np.ndarray, cam: CameraPose,
+                        model: SensorModel, distance_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """The estimated joints ``est`` ``(K, 24, 3)`` (lab) in the camera frame with white jitter
+    (SD ``white_sd_m`` times (depth / ``distance_m``) squared) and glitches (a joint jumping
+    U(glitch_size_m) in a random direction for one frame): ``(positions (K, 24, 3) camera
+    frame m, glitched (K, 24) bool)``."""
+    n, nj = est.shape[:2]
     cam_xyz = cam.to_camera(est)                                          # (N, J, 3)
     dfac = (np.linalg.norm(est - cam.position_m, axis=2) / distance_m) ** 2
     cam_xyz += rng.standard_normal(cam_xyz.shape) * model.white_sd_m * dfac[:, :, None]
@@ -364,11 +443,17 @@ def simulate_camera(
         dirv /= np.linalg.norm(dirv, axis=1, keepdims=True)
         size = rng.uniform(*model.glitch_size_m, int(gl.sum()))
         cam_xyz[gl] += dirv * size[:, None]
+    return cam_xyz, gl
 
-    # Kinect 2 tracking state and the facing assumption
-    state_c = np.where(occ_s > model.inferred_threshold, 1, 2).astype(np.int8)
+
+def _mirror_back_views(cam_xyz: np.ndarray, state_c: np.ndarray, phi: np.ndarray,
+                       model: SensorModel) -> tuple[np.ndarray, int]:
+    """The tracker's facing assumption: in the frames seen from behind (view angle ``phi``
+    ``(K,)`` beyond ``swap_view_angle_deg``; never when it is 0) the whole body's left and
+    right are swapped, in place in ``cam_xyz`` ``(K, 24, 3)`` and ``state_c`` ``(K, 24)``.
+    Returns ``(back (K,) bool, number of frames swapped)``."""
     n_swapped = 0
-    back = np.zeros(n, dtype=bool)
+    back = np.zeros(phi.size, dtype=bool)
     if model.swap_view_angle_deg > 0:
         back = phi > model.swap_view_angle_deg * DEG
         n_swapped = int(back.sum())
@@ -376,39 +461,57 @@ def simulate_camera(
             perm = [TRUTH_JOINTS.index(_mirror(j)) for j in TRUTH_JOINTS]
             cam_xyz[back] = cam_xyz[back][:, perm]
             state_c[back] = state_c[back][:, perm]
-    episodes: list[tuple[int, int, str]] = []
-    if model.swap_rate_per_min > 0:
-        episodes = swap_episodes(stream(seed, "camera-swaps", cam.id, trial_id), phi, back,
-                                 model, fr)
-        for a, b, kind in episodes:
-            left, right = _SWAP_INDEX[kind]
-            cam_xyz[a:b, left], cam_xyz[a:b, right] = (cam_xyz[a:b, right].copy(),
-                                                       cam_xyz[a:b, left].copy())
-            state_c[a:b, left] = 2               # flagged Tracked, as the SDK does
-            state_c[a:b, right] = 2
-            n_swapped += b - a
+    return back, n_swapped
 
-    # layout order; joints the canonical list lacks are derived from their neighbours
-    pos = _to_layout(cam_xyz, layout, cam, pose)
-    if model.has_state:
-        state = np.full((n, layout.n_joints), 2, dtype=np.int8)
-        for cj, name in enumerate(TRUTH_JOINTS):
-            idx = layout.canonical_index(name)
-            if idx is not None:
-                state[:, idx] = state_c[:, cj]
-        for sdk, src in _EXTRA_STATE.items():
-            if sdk in layout.joints:
-                state[:, layout.joints.index(sdk)] = state_c[:, TRUTH_JOINTS.index(src)]
-    else:
-        state = np.full((n, layout.n_joints), -1, dtype=np.int8)
 
-    # clock and lost frames
+def _apply_swaps(cam_xyz: np.ndarray, state_c: np.ndarray,
+                 episodes: list[tuple[int, int, str]]) -> int:
+    """Swap the left and right chain of each side-view episode ``(first, end, kind)`` in place
+    in ``cam_xyz`` ``(K, 24, 3)``, flagging both Tracked in ``state_c`` ``(K, 24)`` as the SDK
+    does; returns the number of frames swapped."""
+    n_swapped = 0
+    for a, b, kind in episodes:
+        left, right = _SWAP_INDEX[kind]
+        cam_xyz[a:b, left], cam_xyz[a:b, right] = (cam_xyz[a:b, right].copy(),
+                                                   cam_xyz[a:b, left].copy())
+        state_c[a:b, left] = 2               # flagged Tracked, as the SDK does
+        state_c[a:b, right] = 2
+        n_swapped += b - a
+    return n_swapped
+
+
+def _layout_state(state_c: np.ndarray, layout: JointLayout, model: SensorModel) -> np.ndarray:
+    """``(K, J)`` int8 tracking state in the layout's joint order from the canonical
+    ``state_c`` ``(K, 24)`` (the SDK joints without a canonical name take their neighbour's);
+    all -1 for a sensor model without state."""
+    n = state_c.shape[0]
+    if not model.has_state:
+        return np.full((n, layout.n_joints), -1, dtype=np.int8)
+    state = np.full((n, layout.n_joints), 2, dtype=np.int8)
+    for cj, name in enumerate(TRUTH_JOINTS):
+        idx = layout.canonical_index(name)
+        if idx is not None:
+            state[:, idx] = state_c[:, cj]
+    for sdk, src in _EXTRA_STATE.items():
+        if sdk in layout.joints:
+            state[:, layout.joints.index(sdk)] = state_c[:, TRUTH_JOINTS.index(src)]
+    return state
+
+
+def _clock_and_losses(rng: np.random.Generator, seed: int, trial_id: str, cam: CameraPose,
+                      instants: np.ndarray, model: SensorModel, *, rate_hz: float,
+                      offset_s: float) -> tuple[np.ndarray, np.ndarray, int]:
+    """Camera clock and lost frames: ``(stamps (K',) s on the camera clock, keep (K,) bool
+    frames kept, number of frames dropped by a loss burst that the isolated losses spared)``.
+    Stamps are the ``instants`` ``(K,)`` plus ``offset_s`` and jitter, made monotonic; the
+    first and last frames are always kept."""
+    n = instants.size
     jitter = rng.standard_normal(n) * model.clock_jitter_sd_s
     stamps = instants + offset_s + jitter
     keep = rng.random(n) >= model.frame_loss_probability
     n_burst = 0
     if model.loss_burst_rate_per_min > 0:
-        burst = loss_bursts(stream(seed, "camera-bursts", cam.id, trial_id), n, fr,
+        burst = loss_bursts(stream(seed, "camera-bursts", cam.id, trial_id), n, rate_hz,
                             model.loss_burst_rate_per_min, model.loss_burst_s)
         n_burst = int((burst & keep).sum())
         keep &= ~burst
@@ -417,15 +520,7 @@ def simulate_camera(
     bad = np.diff(stamps) <= 0
     if bad.any():   # jitter can never reorder frames: a camera's clock is monotonic
         stamps = np.maximum.accumulate(stamps + np.arange(stamps.size) * 1e-7)
-    return CameraTrial(
-        sensor_id=cam.id, layout=layout, time_s=stamps, instant_s=instants[keep],
-        positions_m=pos[keep], state=state[keep], truth_m=truth[keep], occluded=occ_s[keep],
-        offset_s=float(offset_s), n_lost=int((~keep).sum()), n_swapped=n_swapped,
-        n_glitches=int(gl[keep].sum()),
-        swap_episodes=tuple((float(instants[a]), float(instants[b - 1]), kind)
-                            for a, b, kind in episodes),
-        n_burst_lost=n_burst,
-    )
+    return stamps, keep, n_burst
 
 
 _PELVIS = ("spine_base", "hip_l", "hip_r")
