@@ -548,188 +548,342 @@ def batch_filter(
     """
     S, N, m = z.shape
     n = x0.shape[0]
-    J = m // 3
     nh = n if n_h is None else int(n_h)
     if form not in ("information", "joseph"):
         raise ValueError(f"form must be 'information' or 'joseph', got {form!r}")
-    joseph = form == "joseph"
-    if schedule is None:
-        schedule = np.arange(N)
-    if z_fused is None or info_fused is None:
-        z_fused, info_fused = combine(z, info)
-    before = [hk.before_update for hk in hooks if hasattr(hk, "before_update")]
-    after = [hk.after_update for hk in hooks if hasattr(hk, "after_update")]
-    per_sensor = bool(before) or gate_threshold is not None
-    frame = Frame(S, m)
+    run = _Run(x0, P0, z, info, hx, Q, F, schedule, lower, upper, gate_threshold, nh, hooks,
+               z_fused, info_fused, sensor_nis, joseph=form == "joseph",
+               keep_covariances=keep_covariances, covariance_dtype=covariance_dtype,
+               packed_covariances=packed_covariances)
+    return _joseph_filter(run) if form == "joseph" else _information_filter(run)
 
-    x = np.array(x0, dtype=float, copy=True)
-    P = np.array(P0, dtype=float, copy=True)
-    xs = np.zeros((N, n))
-    Ps: np.ndarray | PackedCovariances | None = None
-    if keep_covariances:
-        Ps = (PackedCovariances(N, n, covariance_dtype) if packed_covariances
-              else np.zeros((N, n, n), dtype=covariance_dtype))
-    nis = np.full(N, np.nan)
-    n_rows = np.zeros(N, dtype=np.int64)
-    gated = np.zeros((N, S, J), dtype=bool)
-    s_nis = np.full((N, S), np.nan)
-    s_rows = np.zeros((N, S), dtype=np.int64)
-    with np.errstate(divide="ignore"):
-        r_all = np.where(info_fused > 0, 1.0 / np.where(info_fused > 0, info_fused, 1.0), np.inf)
-    has_info: np.ndarray = (np.ones(N, dtype=bool) if before or after
-                            else np.asarray(info_fused.any(axis=1)))
-    # information form: the compiled update (kernels.update_frame) also gives each sensor's
-    # NIS against the same prior; it takes each frame's (S, m) measurements contiguous
-    if not joseph:
-        zf_clean = np.where(info_fused > 0, z_fused, 0.0)
-        rows_fused = np.count_nonzero(info_fused > 0, axis=1)
-        no_sensor = np.empty((0, m))
-        hw_buf = np.empty((m, nh))
-    if lower is not None and upper is not None:
-        lower = np.ascontiguousarray(lower, dtype=np.float64)
-        upper = np.ascontiguousarray(upper, dtype=np.float64)
 
-    Hbuf: np.ndarray | None = None
-    diag = slice(None, None, n + 1)
-    joints = np.arange(J, dtype=np.int64)
-    for k in range(N):
+class _Run:
+    """One run of :func:`batch_filter`: its inputs, the arrays the loop reads every frame and
+    the outputs it fills (``(N, ...)``, as :class:`FilterOutput`). Shared by the two loops,
+    :func:`_joseph_filter` and :func:`_information_filter`."""
+
+    def __init__(
+        self, x0: np.ndarray, P0: np.ndarray, z: np.ndarray, info: np.ndarray,
+        hx: MeasurementFunction, Q: np.ndarray, F: np.ndarray | None,
+        schedule: np.ndarray | None, lower: np.ndarray | None, upper: np.ndarray | None,
+        gate_threshold: float | None, nh: int, hooks: Sequence[FilterHook],
+        z_fused: np.ndarray | None, info_fused: np.ndarray | None, sensor_nis: bool, *,
+        joseph: bool, keep_covariances: bool, covariance_dtype: Any, packed_covariances: bool,
+    ) -> None:
+        S, N, m = z.shape
+        self.S, self.N, self.m, self.J = S, N, m, m // 3
+        self.n, self.nh = x0.shape[0], nh
+        self.z, self.info, self.hx, self.Q, self.F = z, info, hx, Q, F
+        self.schedule: np.ndarray = np.arange(N) if schedule is None else schedule
+        if z_fused is None or info_fused is None:
+            z_fused, info_fused = combine(z, info)
+        self.z_fused, self.info_fused = z_fused, info_fused
+        self.gate_threshold, self.sensor_nis = gate_threshold, sensor_nis
+        self.before = [hk.before_update for hk in hooks if hasattr(hk, "before_update")]
+        self.after = [hk.after_update for hk in hooks if hasattr(hk, "after_update")]
+        self.per_sensor = bool(self.before) or gate_threshold is not None
+        self.frame = Frame(S, m)
+        self.x = np.array(x0, dtype=float, copy=True)  # frame 0's prior
+        self.P = np.array(P0, dtype=float, copy=True)
+        self.xs = np.zeros((N, self.n))
+        self.Ps: np.ndarray | PackedCovariances | None = None
+        if keep_covariances:
+            self.Ps = (PackedCovariances(N, self.n, covariance_dtype) if packed_covariances
+                       else np.zeros((N, self.n, self.n), dtype=covariance_dtype))
+        self.nis = np.full(N, np.nan)
+        self.n_rows = np.zeros(N, dtype=np.int64)
+        self.gated = np.zeros((N, S, self.J), dtype=bool)
+        self.s_nis = np.full((N, S), np.nan)
+        self.s_rows = np.zeros((N, S), dtype=np.int64)
+        with np.errstate(divide="ignore"):
+            self.r_all = np.where(info_fused > 0,
+                                  1.0 / np.where(info_fused > 0, info_fused, 1.0), np.inf)
+        self.has_info: np.ndarray = (np.ones(N, dtype=bool) if self.before or self.after
+                                     else np.asarray(info_fused.any(axis=1)))
+        if not joseph:
+            # information form: the compiled update (kernels.update_frame) also gives each
+            # sensor's NIS against the same prior; it takes each frame's (S, m) measurements
+            # contiguous
+            self.zf_clean = np.where(info_fused > 0, z_fused, 0.0)
+            self.rows_fused = np.count_nonzero(info_fused > 0, axis=1)
+            self.no_sensor = np.empty((0, m))
+            self.hw_buf = np.empty((m, nh))
+        self.bounds: tuple[np.ndarray, np.ndarray] | None = None
+        if lower is not None and upper is not None:
+            self.bounds = (np.ascontiguousarray(lower, dtype=np.float64),
+                           np.ascontiguousarray(upper, dtype=np.float64))
+        # H padded with zero columns for the states hx does not take (when something needs
+        # the full (m, n) H: the Joseph form, the hooks, the gate)
+        self.pad_H = joseph or self.per_sensor or bool(self.after)
+        self.Hbuf: np.ndarray | None = None
+        self.diag = slice(None, None, self.n + 1)
+        self.joints = np.arange(self.J, dtype=np.int64)
+
+    def output(self, P: np.ndarray) -> FilterOutput:
+        return FilterOutput(x=self.xs, P=self.Ps, P_final=P, nis=self.nis, n_rows=self.n_rows,
+                            gated=self.gated, sensor_nis=self.s_nis, sensor_rows=self.s_rows)
+
+
+def _joseph_filter(run: _Run) -> FilterOutput:
+    """:func:`batch_filter` with ``form="joseph"``: per frame, predict, evaluate ``h`` and
+    ``H``, the hooks and the gate, :func:`combine`, the Joseph-form :func:`update` on the
+    rows that have information (each sensor's NIS from ``H P H^T + R_s``), the bounds, the
+    ``after_update`` hooks."""
+    x, P = run.x, run.P
+    for k in range(run.N):
         if k > 0:
-            u = schedule[k]
-            if F is None:
-                Qk = Q[u]
-                if Qk.ndim == 1:
-                    P.reshape(-1)[diag] += Qk
-                else:
-                    P += Qk
-            else:
-                x, P = predict(x, P, Q[u], F[u])
-        if not has_info[k]:
-            xs[k] = x
-            if Ps is not None:
-                Ps[k] = P
+            x, P = _predict(run, k, x, P)
+        if not run.has_info[k]:
+            _store(run, k, x, P)
             continue
-        h, Hh = hx.evaluate(x[:nh])
-        h = np.ascontiguousarray(h, dtype=np.float64)  # (no copy for the model's buffers)
-        Hh = np.ascontiguousarray(Hh, dtype=np.float64)
-        if nh < n and (joseph or per_sensor or after):
-            if Hbuf is None:
-                Hbuf = np.zeros((m, n))
-            Hbuf[:, :nh] = Hh
-            H = Hbuf
-        else:
-            H = Hh
-        HP = H @ P if joseph else None  # (m, n)
-        zk, rk = z_fused[k], r_all[k]
-        z_k, inf_used = z[:, k], info[:, k]
+        h, _, H = _evaluate(run, x)
+        HP = H @ P  # (m, n)
+        z_k, inf_used = run.z[:, k], run.info[:, k]
+        changed = False
+        if run.per_sensor:
+            z_k, inf_used, changed = _hooks_and_gate(run, k, x, P, h, H, None)
+        zk, tot = _combined(run, k, z_k, inf_used, changed)
+        n_fused = int(np.count_nonzero(tot > 0))
+        nis_k = np.nan
+        if n_fused:
+            x, P, nis_k = _joseph_update(run, k, x, P, h, H, HP, zk, tot, changed, z_k,
+                                         inf_used)
+        x, P = _finish(run, k, x, P, n_fused, nis_k)
+    return run.output(P)
+
+
+def _information_filter(run: _Run) -> FilterOutput:
+    """:func:`batch_filter` with ``form="information"``: per frame, predict, evaluate ``h``
+    and ``H``, the Cholesky factor of the prior and ``H L`` (for the hooks and the gate, and
+    reused by the update), the hooks and the gate, :func:`combine`, the compiled
+    information-form update with each sensor's NIS (:func:`kernels.update_frame`; the Joseph
+    form on a frame whose prior is only semi-definite), the bounds, the ``after_update``
+    hooks."""
+    x, P = run.x, run.P
+    J, nh = run.J, run.nh
+    for k in range(run.N):
+        if k > 0:
+            x, P = _predict(run, k, x, P)
+        if not run.has_info[k]:
+            _store(run, k, x, P)
+            continue
+        h, Hh, H = _evaluate(run, x)
+        z_k, inf_used = run.z[:, k], run.info[:, k]
         changed = False
         factor: tuple[np.ndarray, np.ndarray] | None = None
-        if per_sensor:
-            frame.k, frame.x, frame.P, frame.h, frame.H = k, x, P, h, H
-            frame._B = None
-            if not joseph:
-                # the gate and the hooks need H_j P H_j^T: from the factor the update reuses
-                try:
-                    factor = whiten(P, Hh)
-                except FusionError:
-                    factor = None
-                else:
-                    Hw3 = factor[1].reshape(J, 3, nh)
-                    frame._B = np.matmul(Hw3, Hw3.transpose(0, 2, 1))
-            frame.z[...] = z[:, k]
-            frame.info[...] = info[:, k]
-            for fn in before:
-                fn(frame)
-            inf_s = frame.info
-            changed = bool(before)
-            if gate_threshold is not None:
-                # per sensor and joint: NIS of the 3-vector innovation vs chi2(3)
-                B = np.ascontiguousarray(frame.joint_covariance())
-                inf_k = inf_s[:, ::3]  # (S, J)
-                present = inf_k > 0
-                with np.errstate(divide="ignore"):
-                    rv = np.where(present, 1.0 / np.where(present, inf_k, 1.0), 1.0)
-                d2 = kernels.joint_nis(
-                    frame.z.reshape(S, J, 3), rv, h.reshape(1, J, 3), B[None], joints, joints)
-                g = present & (d2 > gate_threshold)
-                frame.gated[...] = g
-                if g.any():
-                    gated[k] = g
-                    inf_s = inf_s * ~np.repeat(g, 3, axis=1)
-                    changed = True
-            frame.info_used = inf_s
-            z_k, inf_used = frame.z, inf_s
-        if changed:
-            zk, tot = combine(z_k, inf_used)
-        else:
-            tot = info_fused[k]
-        n_fused = int(np.count_nonzero(tot > 0)) if changed or joseph else int(rows_fused[k])
+        if run.per_sensor:
+            # the gate and the hooks need H_j P H_j^T: from the factor the update reuses
+            B: np.ndarray | None = None
+            try:
+                factor = whiten(P, Hh)
+            except FusionError:
+                factor = None
+            else:
+                Hw3 = factor[1].reshape(J, 3, nh)
+                B = np.matmul(Hw3, Hw3.transpose(0, 2, 1))
+            z_k, inf_used, changed = _hooks_and_gate(run, k, x, P, h, H, B)
+        zk, tot = _combined(run, k, z_k, inf_used, changed)
+        n_fused = int(np.count_nonzero(tot > 0)) if changed else int(run.rows_fused[k])
+        nis_k = np.nan
         done = False
-        if n_fused and not joseph:
-            if changed:  # the hooks' or the gate's measurements
-                zs_k, ws_k = (z_k, inf_used) if sensor_nis else (no_sensor, no_sensor)
-                zf_k = zk
-            else:
-                # one frame's (S, m) copied contiguous here, not all frames' at once: a copy
-                # of the whole (N, S, m) pair is ~65 MB for 10 minutes of 3 cameras
-                zs_k, ws_k = ((np.ascontiguousarray(z_k, dtype=np.float64),
-                               np.ascontiguousarray(inf_used, dtype=np.float64))
-                              if sensor_nis else (no_sensor, no_sensor))
-                zf_k = zf_clean[k]
-            fL, fHw = (_NO_FACTOR, hw_buf) if factor is None else factor
-            status, x_i, P_i, nis_k, sn, sr = kernels.update_frame(
-                x, P, Hh, h, zf_k, tot, zs_k, ws_k, fL, fHw)
-            if status == 2:
-                _raise_status(status)
-            if status == 0:  # else the prior is only semi-definite (e.g. Q = 0 after a
-                # projection): the Joseph form below
-                if sensor_nis:
-                    s_nis[k] = sn
-                    s_rows[k] = sr
-                x, P = x_i, P_i
-                done = True
-        if n_fused and not done:
-            if HP is None:
-                HP = H @ P
-            if changed:
-                with np.errstate(divide="ignore"):
-                    rk = np.where(tot > 0, 1.0 / np.where(tot > 0, tot, 1.0), np.inf)
-            rows = np.flatnonzero(tot > 0)
-            HPHt: np.ndarray | None = None
-            if sensor_nis:
-                HPHt = HP @ H.T
-                for si in range(S):
-                    present_s = inf_used[si] > 0
-                    nr = int(np.count_nonzero(present_s))
-                    if nr == m:
-                        Ss = HPHt.copy()
-                        Ss.reshape(-1)[:: m + 1] += 1.0 / inf_used[si]
-                        nu_s = z_k[si] - h
-                    elif nr:
-                        rs = np.flatnonzero(present_s)
-                        Ss = HPHt[np.ix_(rs, rs)]
-                        Ss.reshape(-1)[:: nr + 1] += 1.0 / inf_used[si, rs]
-                        nu_s = z_k[si, rs] - h[rs]
-                    else:
-                        continue
-                    s_nis[k, si] = float(nu_s @ solve_spd(Ss, nu_s))
-                    s_rows[k, si] = nr
-            if rows.size == m:
-                x, P, nis_k = update(x, P, zk - h, H, rk, PHt=HP.T, HPHt=HPHt)
-            else:
-                x, P, nis_k = update(
-                    x, P, zk[rows] - h[rows], H[rows], rk[rows], PHt=HP[rows].T,
-                    HPHt=None if HPHt is None else HPHt[np.ix_(rows, rows)])
         if n_fused:
-            if lower is not None and upper is not None:
-                x, P = kernels.project_bounds(x, P, lower, upper)
-            nis[k] = nis_k
-            n_rows[k] = n_fused
-        if after:
-            frame.x_post, frame.P_post = x, P
-            for fn in after:
-                fn(frame)
-        xs[k] = x
-        if Ps is not None:
-            Ps[k] = P
-    return FilterOutput(x=xs, P=Ps, P_final=P, nis=nis, n_rows=n_rows, gated=gated,
-                        sensor_nis=s_nis, sensor_rows=s_rows)
+            done, x, P, nis_k = _information_update(run, k, x, P, h, Hh, zk, tot, changed,
+                                                    z_k, inf_used, factor)
+        if n_fused and not done:  # a prior only semi-definite (e.g. Q = 0 after a projection)
+            x, P, nis_k = _joseph_update(run, k, x, P, h, H, None, zk, tot, changed, z_k,
+                                         inf_used)
+        x, P = _finish(run, k, x, P, n_fused, nis_k)
+    return run.output(P)
+
+
+def _predict(run: _Run, k: int, x: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The prediction into frame ``k > 0`` (``P`` is the loop's own: a random walk adds
+    ``Q`` to it in place)."""
+    u = run.schedule[k]
+    if run.F is None:
+        Qk = run.Q[u]
+        if Qk.ndim == 1:
+            P.reshape(-1)[run.diag] += Qk
+        else:
+            P += Qk
+        return x, P
+    return predict(x, P, run.Q[u], run.F[u])
+
+
+def _evaluate(run: _Run, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``h`` ``(m,)``, ``H`` of the leading ``n_h`` states ``(m, n_h)`` and ``H`` padded to
+    ``(m, n)`` where the run needs it (else the same ``(m, n_h)``), at the prior ``x``."""
+    nh = run.nh
+    h, Hh = run.hx.evaluate(x[:nh])
+    h = np.ascontiguousarray(h, dtype=np.float64)  # (no copy for the model's buffers)
+    Hh = np.ascontiguousarray(Hh, dtype=np.float64)
+    if nh < run.n and run.pad_H:
+        if run.Hbuf is None:
+            run.Hbuf = np.zeros((run.m, run.n))
+        run.Hbuf[:, :nh] = Hh
+        return h, Hh, run.Hbuf
+    return h, Hh, Hh
+
+
+def _hooks_and_gate(
+    run: _Run, k: int, x: np.ndarray, P: np.ndarray, h: np.ndarray, H: np.ndarray,
+    B: np.ndarray | None,
+) -> tuple[np.ndarray, np.ndarray, bool]:
+    """The hooks' ``before_update`` and the gate on frame ``k``'s per-sensor measurements
+    (:class:`Frame`; ``B`` ``(J, 3, 3)`` its joint covariances when already known). Returns
+    the ``(S, m)`` measurements and information for the update and whether they differ from
+    the inputs'."""
+    frame = run.frame
+    frame.k, frame.x, frame.P, frame.h, frame.H = k, x, P, h, H
+    frame._B = B
+    frame.z[...] = run.z[:, k]
+    frame.info[...] = run.info[:, k]
+    for fn in run.before:
+        fn(frame)
+    inf_s = frame.info
+    changed = bool(run.before)
+    if run.gate_threshold is not None:
+        inf_s, any_gated = _gate(run, k, h, inf_s, run.gate_threshold)
+        changed = changed or any_gated
+    frame.info_used = inf_s
+    return frame.z, inf_s, changed
+
+
+def _gate(
+    run: _Run, k: int, h: np.ndarray, inf_s: np.ndarray, threshold: float
+) -> tuple[np.ndarray, bool]:
+    """Per sensor and joint: the NIS of the 3-vector innovation against ``threshold``
+    (chi2(3)); the information ``inf_s`` ``(S, m)`` without the joints over it (recorded in
+    ``run.gated[k]`` and ``frame.gated``) and whether any was."""
+    frame, S, J = run.frame, run.S, run.J
+    B = np.ascontiguousarray(frame.joint_covariance())
+    inf_k = inf_s[:, ::3]  # (S, J)
+    present = inf_k > 0
+    with np.errstate(divide="ignore"):
+        rv = np.where(present, 1.0 / np.where(present, inf_k, 1.0), 1.0)
+    d2 = kernels.joint_nis(
+        frame.z.reshape(S, J, 3), rv, h.reshape(1, J, 3), B[None], run.joints, run.joints)
+    g = present & (d2 > threshold)
+    frame.gated[...] = g
+    if g.any():
+        run.gated[k] = g
+        return inf_s * ~np.repeat(g, 3, axis=1), True
+    return inf_s, False
+
+
+def _combined(
+    run: _Run, k: int, z_k: np.ndarray, inf_used: np.ndarray, changed: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    """Frame ``k``'s fused measurement and information ``(m,)`` (eq. 7, 9): precomputed
+    unless the hooks or the gate changed the sensors'."""
+    if changed:
+        return combine(z_k, inf_used)
+    return run.z_fused[k], run.info_fused[k]
+
+
+def _information_update(
+    run: _Run, k: int, x: np.ndarray, P: np.ndarray, h: np.ndarray, Hh: np.ndarray,
+    zk: np.ndarray, tot: np.ndarray, changed: bool, z_k: np.ndarray, inf_used: np.ndarray,
+    factor: tuple[np.ndarray, np.ndarray] | None,
+) -> tuple[bool, np.ndarray, np.ndarray, float]:
+    """The compiled information-form update of frame ``k`` (:func:`kernels.update_frame`),
+    each sensor's NIS into ``run``. Returns ``(done, x, P, nis)``; ``done`` False (and the
+    prior unchanged) when the prior is only semi-definite."""
+    if changed:  # the hooks' or the gate's measurements
+        zs_k, ws_k = (z_k, inf_used) if run.sensor_nis else (run.no_sensor, run.no_sensor)
+        zf_k = zk
+    else:
+        # one frame's (S, m) copied contiguous here, not all frames' at once: a copy of the
+        # whole (N, S, m) pair is ~65 MB for 10 minutes of 3 cameras
+        zs_k, ws_k = ((np.ascontiguousarray(z_k, dtype=np.float64),
+                       np.ascontiguousarray(inf_used, dtype=np.float64))
+                      if run.sensor_nis else (run.no_sensor, run.no_sensor))
+        zf_k = run.zf_clean[k]
+    fL, fHw = (_NO_FACTOR, run.hw_buf) if factor is None else factor
+    status, x_i, P_i, nis_k, sn, sr = kernels.update_frame(
+        x, P, Hh, h, zf_k, tot, zs_k, ws_k, fL, fHw)
+    if status == 2:
+        _raise_status(status)
+    if status != 0:  # the prior is only semi-definite: the caller's Joseph form
+        return False, x, P, nis_k
+    if run.sensor_nis:
+        run.s_nis[k] = sn
+        run.s_rows[k] = sr
+    return True, x_i, P_i, nis_k
+
+
+def _joseph_update(
+    run: _Run, k: int, x: np.ndarray, P: np.ndarray, h: np.ndarray, H: np.ndarray,
+    HP: np.ndarray | None, zk: np.ndarray, tot: np.ndarray, changed: bool, z_k: np.ndarray,
+    inf_used: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """The Joseph-form :func:`update` of frame ``k`` on the rows with ``tot > 0`` (``HP`` =
+    ``H P`` when already computed), each sensor's NIS into ``run``."""
+    m = run.m
+    if HP is None:
+        HP = H @ P
+    if changed:
+        with np.errstate(divide="ignore"):
+            rk = np.where(tot > 0, 1.0 / np.where(tot > 0, tot, 1.0), np.inf)
+    else:
+        rk = run.r_all[k]
+    rows = np.flatnonzero(tot > 0)
+    HPHt: np.ndarray | None = None
+    if run.sensor_nis:
+        HPHt = HP @ H.T
+        _sensor_nis(HPHt, h, z_k, inf_used, run.s_nis[k], run.s_rows[k])
+    if rows.size == m:
+        return update(x, P, zk - h, H, rk, PHt=HP.T, HPHt=HPHt)
+    return update(x, P, zk[rows] - h[rows], H[rows], rk[rows], PHt=HP[rows].T,
+                  HPHt=None if HPHt is None else HPHt[np.ix_(rows, rows)])
+
+
+def _sensor_nis(
+    HPHt: np.ndarray, h: np.ndarray, z_k: np.ndarray, inf_used: np.ndarray,
+    s_nis: np.ndarray, s_rows: np.ndarray,
+) -> None:
+    """Each sensor's NIS ``nu_s^T (H P H^T + R_s)^-1 nu_s`` over its rows with information
+    (``z_k``, ``inf_used`` ``(S, m)``), into ``s_nis`` and ``s_rows`` ``(S,)``."""
+    S, m = inf_used.shape
+    for si in range(S):
+        present_s = inf_used[si] > 0
+        nr = int(np.count_nonzero(present_s))
+        if nr == m:
+            Ss = HPHt.copy()
+            Ss.reshape(-1)[:: m + 1] += 1.0 / inf_used[si]
+            nu_s = z_k[si] - h
+        elif nr:
+            rs = np.flatnonzero(present_s)
+            Ss = HPHt[np.ix_(rs, rs)]
+            Ss.reshape(-1)[:: nr + 1] += 1.0 / inf_used[si, rs]
+            nu_s = z_k[si, rs] - h[rs]
+        else:
+            continue
+        s_nis[si] = float(nu_s @ solve_spd(Ss, nu_s))
+        s_rows[si] = nr
+
+
+def _finish(
+    run: _Run, k: int, x: np.ndarray, P: np.ndarray, n_fused: int, nis_k: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """After frame ``k``'s update (``n_fused`` rows, NIS ``nis_k``): the projection on the
+    bounds, the bookkeeping, the ``after_update`` hooks; stores and returns the posterior."""
+    if n_fused:
+        if run.bounds is not None:
+            x, P = kernels.project_bounds(x, P, *run.bounds)
+        run.nis[k] = nis_k
+        run.n_rows[k] = n_fused
+    if run.after:
+        frame = run.frame
+        frame.x_post, frame.P_post = x, P
+        for fn in run.after:
+            fn(frame)
+    _store(run, k, x, P)
+    return x, P
+
+
+def _store(run: _Run, k: int, x: np.ndarray, P: np.ndarray) -> None:
+    run.xs[k] = x
+    if run.Ps is not None:
+        run.Ps[k] = P

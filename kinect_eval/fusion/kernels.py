@@ -218,6 +218,32 @@ def update_frame(x: Any, P: Any, H: Any, h: Any, zf: Any, wf: Any, zs: Any, ws: 
     # fused update: G = I + Hw^T W Hw, u = Hw^T W y
     A = np.empty((m, nh))
     u = np.zeros(nh)
+    yWy = _fused_information(Hw, h, zf, wf, A, u)
+    G = np.empty((nh, nh))
+    _gram(A, G, False)
+    for j in range(nh):
+        G[j, j] += 1.0
+    Gs_last = G.copy() if S > 1 else G  # the last sensor's G is the remainder
+    C = G.copy()
+    info, v = _quad_inverse(C, u)
+    if info != 0:
+        return 2, x, P, np.nan, s_nis, s_rows
+    nis = _woodbury_nis(yWy, u, v)
+    if not np.isfinite(nis):
+        return 2, x, P, np.nan, s_nis, s_rows
+    x_new, P_new = _posterior(x, L, C, v)
+    # each sensor's NIS against the prior, by the same Woodbury identity
+    if _sensor_nis(h, Hw, zs, ws, nis, A, Gs_last, s_nis, s_rows) != 0:
+        return 2, x, P, np.nan, s_nis, s_rows
+    return 0, x_new, P_new, nis, s_nis, s_rows
+
+
+@njit(cache=True)
+def _fused_information(Hw: Any, h: Any, zf: Any, wf: Any, A: Any, u: Any) -> float:
+    """The fused rows' information, for :func:`update_frame`: ``A <- W^1/2 Hw`` ``(m, n_h)``
+    (zero rows where ``wf = 0``), ``u <- u + Hw^T W y`` ``(n_h,)`` with ``y = zf - h``;
+    returns ``y^T W y``."""
+    m, nh = Hw.shape
     yWy = 0.0
     for i in range(m):
         w = wf[i]
@@ -232,22 +258,25 @@ def update_frame(x: Any, P: Any, H: Any, h: Any, zf: Any, wf: Any, zs: Any, ws: 
         else:
             for j in range(nh):
                 A[i, j] = 0.0
-    G = np.empty((nh, nh))
-    _gram(A, G, False)
-    for j in range(nh):
-        G[j, j] += 1.0
-    Gs_last = G.copy() if S > 1 else G  # the last sensor's G is the remainder
-    C = G.copy()
-    info, v = _quad_inverse(C, u)
-    if info != 0:
-        return 2, x, P, np.nan, s_nis, s_rows
+    return yWy
+
+
+@njit(cache=True)
+def _woodbury_nis(yWy: float, u: Any, v: Any) -> float:
+    """``y^T W y - u^T G^-1 u`` from ``y^T W y``, ``u`` and ``v = G^-1 u`` ``(n_h,)``."""
     nis = yWy
-    for j in range(nh):
+    for j in range(u.shape[0]):
         nis -= u[j] * v[j]
-    if not np.isfinite(nis):
-        return 2, x, P, np.nan, s_nis, s_rows
-    # P+ = Y Y^T, Y = L with its first n_h columns times C^-T (P+ = L (I + G)^-1 L^T on
-    # them); x+ = x + L[:, :nh] v
+    return nis
+
+
+@njit(cache=True)
+def _posterior(x: Any, L: Any, C: Any, v: Any) -> tuple[Any, Any]:
+    """``(x+, P+)`` of :func:`update_frame`: ``P+ = Y Y^T`` with ``Y`` = ``L`` ``(n, n)``
+    whose first ``n_h`` columns are times ``C^-T`` (``C C^T = G``; ``P+ = L G^-1 L^T`` on
+    them), ``x+ = x + L[:, :n_h] v`` (new arrays)."""
+    n = x.shape[0]
+    nh = v.shape[0]
     Y = L.copy()
     _times_inverse_upper(C, Y, nh)
     P_new = np.empty((n, n))
@@ -258,7 +287,18 @@ def update_frame(x: Any, P: Any, H: Any, h: Any, zf: Any, wf: Any, zs: Any, ws: 
         for j in range(min(i + 1, nh)):
             s += L[i, j] * v[j]
         x_new[i] += s
-    # each sensor's NIS against the prior, by the same Woodbury identity
+    return x_new, P_new
+
+
+@njit(cache=True)
+def _sensor_nis(h: Any, Hw: Any, zs: Any, ws: Any, nis: float, A: Any, Gs_last: Any,
+                s_nis: Any, s_rows: Any) -> int:
+    """Each sensor's NIS against the prior for :func:`update_frame`, into ``s_nis`` and
+    ``s_rows`` ``(S,)``: one sensor's is the fused ``nis``; with several, sensor ``s``'s
+    ``G_s = I + Hw^T W_s Hw`` is built from ``A`` (a ``(m, n_h)`` work buffer), the last
+    one's is the remainder ``Gs_last`` (the fused ``G`` less the others' information,
+    overwritten). Returns 0, or 2 when a ``G_s`` is not positive definite."""
+    S, m = ws.shape
     if S == 1:  # the sensor's rows and R are the fused ones: the update's own NIS
         rows = 0
         for i in range(m):
@@ -267,43 +307,58 @@ def update_frame(x: Any, P: Any, H: Any, h: Any, zf: Any, wf: Any, zs: Any, ws: 
         s_rows[0] = rows
         if rows > 0:
             s_nis[0] = nis
-        return 0, x_new, P_new, nis, s_nis, s_rows
+        return 0
     for s in range(S):
-        rows = 0
-        y_w_y = 0.0
-        us = np.zeros(nh)
-        for i in range(m):
-            w = ws[s, i]
-            if w > 0.0:
-                rows += 1
-                y = zs[s, i] - h[i]
-                y_w_y += w * y * y
-                for j in range(nh):
-                    us[j] += w * y * Hw[i, j]
+        rows, y_w_y, us = _sensor_information(h, Hw, zs[s], ws[s])
         s_rows[s] = rows
         if s < S - 1:
-            for i in range(m):
-                sw = np.sqrt(ws[s, i]) if ws[s, i] > 0.0 else 0.0
-                for j in range(nh):
-                    A[i, j] = sw * Hw[i, j]
-            Gs = np.empty((nh, nh))
-            _gram(A, Gs, False)
-            for i in range(nh):  # the remainder loses this sensor's information
-                for j in range(nh):
-                    Gs_last[i, j] -= Gs[i, j]
-                Gs[i, i] += 1.0
+            Gs = _sensor_gram(Hw, ws[s], A, Gs_last)
         else:
             Gs = Gs_last
         if rows == 0:
             continue
         info, vs = _quad_inverse(Gs, us)
         if info != 0:
-            return 2, x, P, np.nan, s_nis, s_rows
-        q = y_w_y
+            return 2
+        s_nis[s] = _woodbury_nis(y_w_y, us, vs)
+    return 0
+
+
+@njit(cache=True)
+def _sensor_information(h: Any, Hw: Any, z: Any, w: Any) -> tuple[int, float, Any]:
+    """One sensor's rows with ``w > 0``: their number, ``y^T W y`` and ``u = Hw^T W y``
+    ``(n_h,)`` (``y = z - h``; ``z`` ``(m,)`` may hold anything where ``w = 0``)."""
+    m, nh = Hw.shape
+    rows = 0
+    y_w_y = 0.0
+    us = np.zeros(nh)
+    for i in range(m):
+        wi = w[i]
+        if wi > 0.0:
+            rows += 1
+            y = z[i] - h[i]
+            y_w_y += wi * y * y
+            for j in range(nh):
+                us[j] += wi * y * Hw[i, j]
+    return rows, y_w_y, us
+
+
+@njit(cache=True)
+def _sensor_gram(Hw: Any, w: Any, A: Any, Gs_last: Any) -> Any:
+    """``G_s = I + Hw^T W_s Hw`` ``(n_h, n_h)`` of one sensor (information ``w`` ``(m,)``;
+    ``A`` the ``(m, n_h)`` work buffer), taken out of the remainder ``Gs_last`` in place."""
+    m, nh = Hw.shape
+    for i in range(m):
+        sw = np.sqrt(w[i]) if w[i] > 0.0 else 0.0
         for j in range(nh):
-            q -= us[j] * vs[j]
-        s_nis[s] = q
-    return 0, x_new, P_new, nis, s_nis, s_rows
+            A[i, j] = sw * Hw[i, j]
+    Gs = np.empty((nh, nh))
+    _gram(A, Gs, False)
+    for i in range(nh):  # the remainder loses this sensor's information
+        for j in range(nh):
+            Gs_last[i, j] -= Gs[i, j]
+        Gs[i, i] += 1.0
+    return Gs
 
 
 @njit(cache=True)
