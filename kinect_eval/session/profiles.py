@@ -5,8 +5,10 @@ A profile (``protocols/stress/<name>.toml``, or any path) holds ``name``, ``desc
 table that is deep-merged into the protocol's table: a scalar or a list replaces the
 protocol's value, a table is merged key by key, an array of tables (``[[override.sensors]]``)
 replaces the protocol's whole array. Every key of the override must exist in the protocol,
-except the optional sensor-model keys (:data:`OPTIONAL_MODEL_KEYS`) and
-``cameras.reference_distance_m``, so a misspelt key is an error, not a silent no-op.
+except the optional sensor-model keys (:data:`OPTIONAL_MODEL_KEYS`, among them the second error
+model's ``error_model`` and ``literature`` table, whose keys its own parser checks), the sensor
+ids of a ``literature.camera_quality`` table and ``cameras.reference_distance_m``, so a misspelt
+key is an error, not a silent no-op.
 
 :func:`kinect_eval.io.toml_out.dumps_toml` writes a merged protocol back as TOML (the session
 writer puts it beside a profile's session as ``protocol.toml``, so ``kinect-eval run`` reads the
@@ -28,7 +30,7 @@ __all__ = ["OPTIONAL_CAMERA_KEYS", "OPTIONAL_MODEL_KEYS", "PROFILE_KEYS", "apply
 OPTIONAL_MODEL_KEYS = frozenset({
     "bias_frame", "pelvis_error_mm", "swap_rate_per_min", "swap_duration_s",
     "swap_min_view_deg", "swap_leg_fraction", "loss_burst_rate_per_min", "loss_burst_s",
-    "fov_deg",
+    "fov_deg", "error_model", "literature",
 })
 OPTIONAL_CAMERA_KEYS = frozenset({"reference_distance_m"})
 PROFILE_KEYS = frozenset({"name", "description", "breaks", "override"})
@@ -40,7 +42,10 @@ def _merge(base: dict[str, Any], over: Mapping[str, Any], where: str, path: str)
         parent = where.split(".")[0] if where else ""
         allowed_new = ((parent == "sensor_models" and where.count(".") == 1
                         and k in OPTIONAL_MODEL_KEYS)
-                       or (where == "cameras" and k in OPTIONAL_CAMERA_KEYS))
+                       or (where == "cameras" and k in OPTIONAL_CAMERA_KEYS)
+                       # the literature model's per-camera quality names sensors, not keys
+                       or (parent == "sensor_models" and where.count(".") == 3
+                           and where.endswith(".literature.camera_quality")))
         if k not in base and not allowed_new:
             raise ManifestError(f"{path}: [override] key {here!r} is not in the protocol")
         if isinstance(v, dict) and isinstance(base.get(k), dict):

@@ -20,6 +20,12 @@ from kinect_eval.joints import RETAINED_JOINTS, SEGMENTS, JointLayout
 from kinect_eval.reference.centres import MarkerSet
 from kinect_eval.reference.markersets import load_marker_set
 from kinect_eval.session.protocol_file import read_protocol_table
+from kinect_eval.simulate.literature_params import (
+    ERROR_MODELS,
+    LiteratureModel,
+    check_camera_quality,
+    parse_literature,
+)
 from kinect_eval.simulate.markers import MarkerModel
 
 __all__ = ["BIAS_FRAMES", "DEFAULT_JOINT_ERROR", "DEFAULT_LENGTH_ERROR", "PLACEMENT_COLUMNS",
@@ -107,6 +113,10 @@ class SensorModel:
     loss_burst_rate_per_min: float = 0.0
     loss_burst_s: tuple[float, float] = (0.2, 1.0)
     fov_deg: tuple[float, float] | None = None
+    #: which camera error model simulates this sensor model: "fitted" (sensors.py, the tables
+    #: above) or "literature" (literature.py, the parameters in ``literature``)
+    error_model: str = "fitted"
+    literature: LiteratureModel | None = None
 
     @property
     def has_state(self) -> bool:
@@ -244,7 +254,15 @@ def _model(name: str, d: Mapping[str, Any], path: Path) -> SensorModel:
         raise ManifestError(f"{path}: {w}bias_frame must be one of {', '.join(BIAS_FRAMES)}, "
                             f"got {bias_frame!r}")
     fov = pair("fov_deg", (0.0, 0.0))
+    error_model = d.get("error_model", "fitted")
+    if error_model not in ERROR_MODELS:
+        raise ManifestError(f"{path}: {w}error_model must be one of {', '.join(ERROR_MODELS)}, "
+                            f"got {error_model!r}")
+    # the literature table is checked whenever it is given, used when error_model selects it
+    lit = (parse_literature(d.get("literature"), f"[sensor_models.{name}.literature]", path)
+           if "literature" in d or error_model == "literature" else None)
     extra = dict(
+        error_model=str(error_model), literature=lit,
         bias_frame=bias_frame,
         pelvis_error_m=pair("pelvis_error_mm", (0.0, 0.0), 1e-3),
         swap_rate_per_min=opt("swap_rate_per_min", 0.0),
@@ -323,6 +341,10 @@ def parse_protocol(path: Path, d: Mapping[str, Any]) -> SimulationProtocol:
         if s.model not in proto.models:
             raise ManifestError(f"{path}: sensor {s.id!r} uses model {s.model!r}, which has no "
                                 f"[sensor_models.{s.model}] table")
+    for name, m in proto.models.items():
+        if m.literature is not None:
+            check_camera_quality(m.literature, name,
+                                 {s.id for s in proto.sensors if s.model == name}, path)
     return proto
 
 

@@ -12,6 +12,7 @@ import numpy as np
 
 from kinect_eval.errors import KinectEvalError
 from kinect_eval.simulate.anthropometry import Subject, make_subject
+from kinect_eval.simulate.literature import simulate_literature_camera
 from kinect_eval.simulate.markers import simulate_markers
 from kinect_eval.simulate.noise import stream
 from kinect_eval.simulate.protocol import SimulationProtocol
@@ -138,7 +139,11 @@ def simulate_arrays(
         recs = {}
         for s in protocol.sensors:
             model = protocol.models[s.model]
-            recs[s.id] = simulate_camera(
+            # the sensor model's error_model picks the camera model (same arguments, same
+            # CameraTrial): the fitted one of sensors.py or the literature one
+            camera_model = (simulate_literature_camera if model.error_model == "literature"
+                            else simulate_camera)
+            recs[s.id] = camera_model(
                 seed, tid, subject, timing, cams[s.id], model, protocol.layout(s.model),
                 rate_hz=float(c["rate_hz"]),
                 distance_m=float(c.get("reference_distance_m", c["distance_m"])),
