@@ -123,7 +123,7 @@ def _numbers(v: Any, n: int) -> bool:
         and all(math.isfinite(float(x)) for x in v)
 
 
-def _scalars(d: Mapping[str, Any], where: str, path: Path) -> dict[str, float]:
+def _scalars(d: Mapping[str, Any], where: str, path: str | Path) -> dict[str, float]:
     out: dict[str, float] = {}
     for k in _SCALARS:
         if k not in d:
@@ -154,7 +154,7 @@ def _scalars(d: Mapping[str, Any], where: str, path: Path) -> dict[str, float]:
     return out
 
 
-def _class_table(d: Mapping[str, Any], key: str, n: int, where: str, path: Path
+def _class_table(d: Mapping[str, Any], key: str, n: int, where: str, path: str | Path
                  ) -> dict[str, list[float]]:
     t = d.get(key)
     if not isinstance(t, dict):
@@ -175,9 +175,9 @@ def _class_table(d: Mapping[str, Any], key: str, n: int, where: str, path: Path
     return out
 
 
-def parse_literature(d: Any, where: str, path: Path) -> LiteratureModel:
+def parse_literature(d: Any, where: str, path: str | Path) -> LiteratureModel:
     """The model from its table ``d`` (``where`` names the table in the messages,
-    ``[sensor_models.kinect2.literature]``; ``path`` is the protocol file)."""
+    ``[sensor_models.kinect2.literature]``; ``path`` the protocol file, or any label of it)."""
     if not isinstance(d, dict):
         raise ManifestError(f"{path}: missing table {where} (error_model = \"literature\" "
                             f"takes its parameters from it)")
@@ -230,7 +230,7 @@ def parse_literature(d: Any, where: str, path: Path) -> LiteratureModel:
 
 
 def check_camera_quality(model: LiteratureModel, model_name: str, sensor_ids: set[str],
-                         path: Path) -> None:
+                         path: str | Path) -> None:
     """Refuse a ``camera_quality`` entry naming no sensor of that model (a misspelt id)."""
     for k in model.camera_quality:
         if k not in sensor_ids:

@@ -208,7 +208,9 @@ def _get(d: Mapping[str, Any], key: str, where: str, path: Path) -> Any:
     return d[key]
 
 
-def _model(name: str, d: Mapping[str, Any], path: Path) -> SensorModel:
+def _model(name: str, d: Mapping[str, Any], path: Path, source: str) -> SensorModel:
+    """One sensor model's table; ``source`` names the protocol (and the stress profile merged
+    into it) in the messages of the error-model keys."""
     w = f"[sensor_models.{name}]."
 
     def g(k: str) -> Any:
@@ -256,10 +258,10 @@ def _model(name: str, d: Mapping[str, Any], path: Path) -> SensorModel:
     fov = pair("fov_deg", (0.0, 0.0))
     error_model = d.get("error_model", "fitted")
     if error_model not in ERROR_MODELS:
-        raise ManifestError(f"{path}: {w}error_model must be one of {', '.join(ERROR_MODELS)}, "
-                            f"got {error_model!r}")
+        raise ManifestError(f"{source}: {w}error_model must be one of "
+                            f"{', '.join(ERROR_MODELS)}, got {error_model!r}")
     # the literature table is checked whenever it is given, used when error_model selects it
-    lit = (parse_literature(d.get("literature"), f"[sensor_models.{name}.literature]", path)
+    lit = (parse_literature(d.get("literature"), f"[sensor_models.{name}.literature]", source)
            if "literature" in d or error_model == "literature" else None)
     extra = dict(
         error_model=str(error_model), literature=lit,
@@ -320,7 +322,10 @@ def parse_protocol(path: Path, d: Mapping[str, Any]) -> SimulationProtocol:
         sensors = tuple(SensorSpec(id=s["id"], model=s["model"],
                                    placement_deg=float(s["placement_deg"]))
                         for s in d["sensors"])
-        models = {k: _model(k, v, path) for k, v in d["sensor_models"].items()}
+        prof = d.get("profile")
+        source = (f"{path} with stress profile {prof.get('name')!r}" if isinstance(prof, dict)
+                  else str(path))
+        models = {k: _model(k, v, path, source) for k, v in d["sensor_models"].items()}
         proto = SimulationProtocol(
             name=str(d.get("name", path.stem)), path=path, marker_set=str(d["marker_set"]),
             published=str(d.get("published", d.get("name", path.stem))),
@@ -344,7 +349,7 @@ def parse_protocol(path: Path, d: Mapping[str, Any]) -> SimulationProtocol:
     for name, m in proto.models.items():
         if m.literature is not None:
             check_camera_quality(m.literature, name,
-                                 {s.id for s in proto.sensors if s.model == name}, path)
+                                 {s.id for s in proto.sensors if s.model == name}, source)
     return proto
 
 
