@@ -5,9 +5,11 @@ duration_s=None, mocap_rate_hz=None, *, profile=None, true_offsets=False) -> Sim
 is the entry point and ``temporary_session(protocol, profile, seed, ...)`` the same in a
 temporary folder, ``simulate_cohort(out_dir, n_subjects, ...)`` a cohort of them (see
 :mod:`kinect_eval.simulate.api` and ``docs/simulation.md``). Modules: :mod:`.anthropometry`
-(the subject), :mod:`.truth` (skeleton and motion), :mod:`.markers`, :mod:`.sensors`,
-:mod:`.protocol`, :mod:`.recordings` (in-memory simulation; the files are written by
-:mod:`kinect_eval.simulate.writer`),
+(the subject), :mod:`.truth` (skeleton and motion), :mod:`.markers`, :mod:`.sensors` (the camera
+error model fitted to the paper), :mod:`.literature` (a second one, from the published
+characterisations of the trackers: ``error_model = "literature"``; :mod:`.literature_params`
+parses its keys), :mod:`.protocol`, :mod:`.recordings` (in-memory simulation; the files are
+written by :mod:`kinect_eval.simulate.writer`),
 :mod:`.fit` (fitting the sensor models to the paper's raw columns), :mod:`.profiles` (stress
 profiles: overrides of a protocol, ``protocols/stress/*.toml``).
 """
