@@ -691,6 +691,8 @@ def _information_filter(run: _Run) -> FilterOutput:
             done, x, P, nis_k = _information_update(run, k, x, P, h, Hh, zk, tot, changed,
                                                     z_k, inf_used, factor)
         if n_fused and not done:  # a prior only semi-definite (e.g. Q = 0 after a projection)
+            if H.shape[1] < run.n:  # the Joseph form needs H over all n states
+                H = np.hstack([H, np.zeros((H.shape[0], run.n - H.shape[1]))])
             x, P, nis_k = _joseph_update(run, k, x, P, h, H, None, zk, tot, changed, z_k,
                                          inf_used)
         x, P = _finish(run, k, x, P, n_fused, nis_k)

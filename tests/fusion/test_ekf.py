@@ -411,3 +411,23 @@ def test_batch_filter_information_form_equals_joseph_form():
     np.testing.assert_array_equal(a1.sensor_rows, b1.sensor_rows)
     with pytest.raises(ValueError, match="form"):
         ekf.batch_filter(x0, P0, z, info, kin, Q, form="kalman")
+
+
+def test_semidefinite_prior_with_unmeasured_trailing_states_falls_back_to_joseph():
+    """States beyond the measurement function's n_h (as _cv's velocities) and a prior only
+    semi-definite (a state with zero variance and no process noise): the information form
+    falls back to the Joseph form on those frames with H padded to all n states, and gives
+    what form='joseph' gives (it raised a numpy shape error before)."""
+    x0, P0, z, info, kin, Q = _model_generated(q_scale=0.3, n_frames=20, seed=5)
+    n_h = x0.size
+    x0e = np.concatenate([x0, np.zeros(2)])
+    P0e = np.zeros((n_h + 2, n_h + 2))
+    P0e[:n_h, :n_h] = P0
+    P0e[n_h:, n_h:] = np.eye(2)
+    P0e[0, :] = P0e[:, 0] = 0.0  # no variance on the first state ...
+    Qe = np.hstack([Q, np.full((Q.shape[0], 2), 1e-3)])
+    Qe[:, 0] = 0.0  # ... and none added: the prior stays semi-definite
+    a = ekf.batch_filter(x0e, P0e, z, info, kin, Qe, n_h=n_h)
+    b = ekf.batch_filter(x0e, P0e, z, info, kin, Qe, n_h=n_h, form="joseph")
+    np.testing.assert_allclose(a.x, b.x, rtol=0, atol=1e-9)
+    assert (a.x[:, 0] == x0e[0]).all()
