@@ -356,7 +356,10 @@ def test_same_seed_same_arrays_and_shapes_of_the_first_model() -> None:
         assert ct.truth_m.shape == (k, *ref.truth_m.shape[1:])
         assert ct.occluded.shape == (k, ref.occluded.shape[1])
         assert np.all(np.diff(ct.time_s) > 0) and np.isfinite(ct.positions_m).all()
-        assert set(np.unique(ct.state)) == set(np.unique(ref.state)) or sid.startswith("k2")
+        if sid.startswith("k2"):                           # Tracked / Inferred
+            assert set(np.unique(ct.state)) <= {1, 2} and np.any(ct.state == 2)
+        else:                                              # SDK 0.9.2: no confidence
+            assert set(np.unique(ct.state)) == set(np.unique(ref.state)) == {-1}
     assert all(m.error_model == "fitted" for m in first.protocol.models.values())
 
 
