@@ -9,6 +9,7 @@ from typing import Any
 
 import click
 
+from kinect_eval.cli.outputs import locked_outputs, wait_option
 from kinect_eval.pipeline.run import RunOptions, default_jobs, run_session
 from kinect_eval.results import CALIBRATIONS
 
@@ -135,20 +136,27 @@ def parse_placements(text: str | None) -> tuple[float, ...] | None:
 @click.option("--force-memory", is_flag=True,
               help="Run even when the session's estimated memory exceeds the machine's.")
 @click.option("--quiet", is_flag=True, help="No progress display.")
+@wait_option
 def command(session_dir: Path, out_dir: Path | None, frame: str, jobs: int | None,
             variants: str | None, placements: str | None, calibration: str,
-            max_offset_s: float | None, force: bool, force_memory: bool, quiet: bool) -> None:
+            max_offset_s: float | None, force: bool, force_memory: bool, quiet: bool,
+            wait: bool) -> None:
     """Evaluate every camera of SESSION_DIR against the mocap reference, fuse, and report."""
+    from kinect_eval.io.atomic import prepare_output_dir
+
     if out_dir is None:
         here = session_dir.resolve()  # `run .` : the name of the folder, not of "."
         out_dir = here.parent / f"{here.name}-results"
     opts = RunOptions(frame=frame, jobs=jobs, variants=parse_variants(variants),
                       placements_deg=parse_placements(placements), calibration=calibration,
                       max_offset_s=max_offset_s)
+    # --out checked as typed (a link named as the link), then locked before the long work
+    out = prepare_output_dir(out_dir, force=force, inputs=[session_dir])
     bars = Progress(not quiet)
     try:
-        result = run_session(session_dir, out_dir, opts, force=force, progress=bars,
-                             force_memory=force_memory)
+        with locked_outputs([out], wait):
+            result = run_session(session_dir, out, opts, force=force, progress=bars,
+                                 force_memory=force_memory)
     finally:
         bars.close()
     t = result.table2

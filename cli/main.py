@@ -3,7 +3,9 @@
 Each sub-command lives in its own module ``kinect_eval.cli.cmd_<name>`` exposing a click
 command ``command``; they are imported lazily so ``kinect-eval --help`` stays fast. This is the
 only place where a :class:`~kinect_eval.errors.KinectEvalError` becomes a message and an exit
-code: one line (or a list of problems) on stderr, no traceback.
+code: one line (or a list of problems) on stderr, no traceback. An interrupted command
+(SIGINT, SIGTERM: :mod:`kinect_eval.cli.interrupts`) prints one line and exits with
+``128 + signal``.
 """
 
 from __future__ import annotations
@@ -14,9 +16,9 @@ import sys
 import click
 
 from kinect_eval import __version__
-from kinect_eval.errors import KinectEvalError
+from kinect_eval.errors import Interrupted, KinectEvalError
 
-__all__ = ["COMMANDS", "LazyGroup", "cli", "entry", "main"]
+__all__ = ["COMMANDS", "WRITERS", "LazyGroup", "cli", "entry", "main"]
 
 #: sub-command name -> module under kinect_eval.cli
 COMMANDS: dict[str, str] = {
@@ -34,6 +36,9 @@ COMMANDS: dict[str, str] = {
     "robustness": "cmd_robustness",
     "cohort": "cmd_cohort",
 }
+
+#: the commands that write an output folder and take its lock (their --wait option)
+WRITERS = ("run", "cohort", "robustness", "simulate", "reproduce-paper")
 
 
 class LazyGroup(click.Group):
@@ -61,9 +66,16 @@ def cli() -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run the CLI; returns the exit code (0 ok, 1 bad input, 2 usage error)."""
+    """Run the CLI; returns the exit code (0 ok, 1 bad input, 2 usage error, 130 / 143
+    interrupted by SIGINT / SIGTERM)."""
     try:
         cli.main(args=argv, prog_name="kinect-eval", standalone_mode=False)
+    except Interrupted as exc:
+        from kinect_eval.cli import interrupts
+
+        interrupts.reported()
+        click.echo(interrupts.message(exc), err=True)
+        return exc.exit_code
     except KinectEvalError as exc:
         click.echo(f"error: {exc}", err=True)
         return exc.exit_code
@@ -80,8 +92,22 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def entry() -> None:
-    """Console-script entry: exits with :func:`main`'s code."""
-    sys.exit(main())
+    """Console-script entry: installs the signal handling of a command's process
+    (:func:`kinect_eval.cli.interrupts.install`), then exits with :func:`main`'s code."""
+    from kinect_eval.cli import interrupts
+
+    interrupts.install()
+    try:
+        code = main()
+    except Interrupted as exc:  # after the command's own handling (printing its result)
+        interrupts.reported()
+        click.echo(interrupts.message(exc), err=True)
+        code = exc.exit_code
+    if interrupts.interrupted():
+        # the outputs are cleaned up: skip the interpreter's finalization (a second or more
+        # with numba, matplotlib and pinocchio loaded), which no watchdog thread survives
+        interrupts.exit_now(code)
+    sys.exit(code)
 
 
 if __name__ == "__main__":

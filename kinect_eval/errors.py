@@ -6,9 +6,10 @@ import contextlib
 from collections.abc import Iterator
 from pathlib import Path
 
-__all__ = ["CalibrationError", "FusionError", "InputFileError", "KinectEvalError",
-    "ManifestError", "MarkerSetError", "ModelError", "OutputError", "ResourceError",
-    "RunStageError", "UnknownFormatError", "ValidationFailed", "run_context"]
+__all__ = ["CalibrationError", "FusionError", "InputFileError", "Interrupted", "KinectEvalError",
+    "ManifestError", "MarkerSetError", "ModelError", "OutputBusy", "OutputError",
+    "OutputWriteError", "ResourceError", "RunStageError", "UnknownFormatError",
+    "ValidationFailed", "run_context"]
 
 
 class KinectEvalError(Exception):
@@ -55,6 +56,26 @@ class OutputError(KinectEvalError):
     """An output location that cannot be written (exists and is not empty, ...)."""
 
 
+class OutputBusy(OutputError):
+    """An output folder another process is writing at this moment (it holds the folder's
+    lock); the message names that process (pid, host, start time, command)."""
+
+
+class OutputWriteError(OutputError):
+    """An output that could not be written for want of room: a full disk (``ENOSPC``), a
+    quota (``EDQUOT``) or the file-size limit (``EFBIG``, ``ulimit -f``). Nothing was left
+    in its place. ``path`` the output, ``reason`` what failed (one line)."""
+
+    def __init__(self, path: str | Path, reason: str) -> None:
+        self.path = Path(path)
+        self.reason = reason
+        super().__init__(f"{self.path}: cannot write the output: {reason}; nothing was "
+                         "written there")
+
+    def __reduce__(self) -> tuple[type, tuple[str, str]]:  # crosses process boundaries
+        return (type(self), (str(self.path), self.reason))
+
+
 class ValidationFailed(KinectEvalError):
     """A session with one or more problems; ``problems`` lists them all."""
 
@@ -88,3 +109,29 @@ def run_context(where: str) -> Iterator[None]:
 class CohortError(KinectEvalError):
     """A cohort manifest that does not follow the schema (names the file and the key), or a
     cohort some of whose sessions failed (``kinect-eval cohort`` exits with this code)."""
+
+
+class Interrupted(BaseException):  # noqa: N818 - a stop request, not an error of the input
+    """The process was asked to stop: SIGINT (Ctrl-C) or SIGTERM.
+
+    Not a :class:`KinectEvalError` but a :class:`BaseException`, like ``KeyboardInterrupt``:
+    no ``except Exception`` on the way may take it for a failed step and go on. Every output
+    being staged is discarded on the way out. The CLI turns it into one line on stderr and
+    the exit code ``128 + signal`` (130 for SIGINT, 143 for SIGTERM). ``hint``: a sentence
+    the CLI adds (how to continue, e.g. ``--resume``).
+    """
+
+    def __init__(self, signum: int) -> None:
+        import signal
+
+        self.signum = int(signum)
+        self.exit_code = 128 + self.signum
+        self.hint = ""
+        try:
+            name = signal.Signals(self.signum).name
+        except ValueError:
+            name = f"signal {self.signum}"
+        super().__init__(f"interrupted by {name}")
+
+    def __reduce__(self) -> tuple[type, tuple[int]]:
+        return (type(self), (self.signum,))

@@ -51,7 +51,6 @@ from kinect_eval.alignment.clocks import (
 )
 from kinect_eval.errors import (
     KinectEvalError,
-    OutputError,
     ResourceError,
     ValidationFailed,
 )
@@ -59,7 +58,7 @@ from kinect_eval.evaluation.evaluate import (
     build_tables,
 )
 from kinect_eval.fusion.engine import FusionConfig, parse_variant
-from kinect_eval.io.atomic import check_output_location, resolve_output_dir, staged_folder
+from kinect_eval.io.atomic import prepare_output_dir, staged_folder
 from kinect_eval.io.detect import loaded_once
 from kinect_eval.io.machine import available_memory_mb, return_freed_memory, trim_freed_memory
 from kinect_eval.joints import SENSOR_MODELS
@@ -310,20 +309,6 @@ def _scored(ctx: RunContext, trials: list[TrialResult]) -> list[TrialResult]:
 # --------------------------------------------------------------------------- run
 
 
-def _check_out_dir(out_dir: Path, session_dir: Path, force: bool) -> None:
-    out = out_dir.resolve()
-    sess = session_dir.resolve()
-    if out == sess or sess in out.parents or out in sess.parents:
-        raise OutputError(f"{out_dir}: the output folder must not contain or be inside the "
-                          f"session folder {session_dir} (inputs are never touched)")
-    if out.exists():
-        if not out.is_dir():
-            raise OutputError(f"{out_dir}: exists and is not a folder")
-        if any(out.iterdir()) and not force:
-            raise OutputError(f"{out_dir}: folder exists and is not empty (use --force to "
-                              "replace its contents)")
-
-
 def run_session(
     session_dir: str | Path,
     out_dir: str | Path | None = None,
@@ -363,10 +348,8 @@ def _run_session(session_dir: str | Path, out_dir: str | Path | None,
         raise KinectEvalError(f"--jobs must be at least 1, not {opts.jobs}")
     session_dir = Path(session_dir)
     if out_dir is not None:
-
-        out_dir = resolve_output_dir(out_dir)  # a link to an empty folder: fill its target
-        _check_out_dir(Path(out_dir), session_dir, force)
-        check_output_location(out_dir)  # writable, before the long work
+        # a link to an empty folder: fill its target; writable, before the long work
+        out_dir = prepare_output_dir(out_dir, force=force, inputs=[session_dir])
     timings: dict[str, Any] = {}
     t_start = t0 = time.perf_counter()
     if opts.calibration not in CALIBRATIONS:
