@@ -7,6 +7,7 @@ from pathlib import Path
 import click
 
 from kinect_eval.cli.cmd_run import parse_placements, parse_variants
+from kinect_eval.cli.outputs import locked_outputs, wait_option
 
 __all__ = ["command"]
 
@@ -36,14 +37,21 @@ __all__ = ["command"]
                    "protocol: -80,80).")
 @click.option("--force", is_flag=True, help="Replace the contents of a non-empty --out folder.")
 @click.option("--quiet", is_flag=True, help="No line per finished session.")
+@click.option("--resume", is_flag=True,
+              help="Continue a stopped run of this --out (killed, interrupted) or a complete "
+                   "one: the sessions already complete are reused when their inputs' hashes, "
+                   "the protocol, the options and the package version are the same as "
+                   "recorded; the others are run (cohort.json: reused, recomputed).")
+@wait_option
 def command(cohort: Path, out_dir: Path, jobs: int, executor: str, scheduler: str | None,
             fail_fast: bool, frame: str, variants: str | None, placements: str | None,
-            force: bool, quiet: bool) -> None:
+            force: bool, quiet: bool, resume: bool, wait: bool) -> None:
     """Run every session of COHORT (a cohort.toml, or the folder holding one) and write the
     between-subject statistics (docs/cohort.md). Exits with 1 when some sessions failed (the
     others are evaluated and reported; the failures are listed in cohort.json and the report).
     """
     from kinect_eval.errors import CohortError
+    from kinect_eval.io.atomic import resolve_output_dir
     from kinect_eval.pipeline.cohort import CohortOptions, SessionOutcome, run_cohort
     from kinect_eval.pipeline.run import RunOptions
 
@@ -58,7 +66,15 @@ def command(cohort: Path, out_dir: Path, jobs: int, executor: str, scheduler: st
         what = f"{o.elapsed_s:.1f} s" if o.ok else f"FAILED: {o.error.splitlines()[0]}"
         click.echo(f"[{done}/{total}] {o.subject}: {what}", err=True)
 
-    result = run_cohort(cohort, out_dir, opts, force=force, progress=progress)
+    def on_reuse(subjects: list[str]) -> None:
+        if resume and not quiet:
+            click.echo(f"resuming: {len(subjects)} session(s) reused"
+                       + (f" ({', '.join(subjects)})" if subjects else ""), err=True)
+
+    # locked before any work: a second process writing --out stops at once (or --wait)
+    with locked_outputs([resolve_output_dir(out_dir)], wait):
+        result = run_cohort(cohort, out_dir, opts, force=force, resume=resume,
+                            progress=progress, on_reuse=on_reuse)
     t = result.table2
     click.echo(f"wrote {out_dir}: {result.summary['n_ok']} of {result.summary['n_sessions']} "
                f"session(s) evaluated in {result.summary['timings_s']['total']:.1f} s")

@@ -7,6 +7,7 @@ from pathlib import Path
 import click
 
 from kinect_eval.cli.cmd_run import Progress
+from kinect_eval.cli.outputs import locked_outputs, wait_option
 
 __all__ = ["command"]
 
@@ -44,9 +45,10 @@ def _names(value: str | None) -> tuple[str, ...] | None:
               default=Path("reports/robustness"), show_default=True)
 @click.option("--force", is_flag=True, help="Replace a non-empty --out folder.")
 @click.option("--quiet", is_flag=True)
+@wait_option
 def command(protocol: str, n_seeds: int, seed_list: str | None, profiles: str | None,
             variants: str | None, repetitions: int, estimate_offsets: bool, jobs: int,
-            out_dir: Path, force: bool, quiet: bool) -> None:
+            out_dir: Path, force: bool, quiet: bool, wait: bool) -> None:
     """Simulate every stress profile x seed, evaluate Fusion H, !H and the best of ours in the
     body and the world frame, and write robustness.csv / .md / .pdf into --out."""
     from kinect_eval.evaluation.robustness import DEFAULT_SEEDS, describe, markdown_table
@@ -60,16 +62,17 @@ def command(protocol: str, n_seeds: int, seed_list: str | None, profiles: str | 
             raise click.BadParameter("seeds must be integers", param_hint="--seed-list") from None
     else:
         seeds = DEFAULT_SEEDS[:n_seeds]
-    check_out_dir(out_dir, force)                     # refuse before the long work
+    out = check_out_dir(out_dir, force)               # refuse before the long work
     opts = RobustnessOptions(protocol=protocol, profiles=_names(profiles), seeds=seeds,
                              variants=_names(variants), repetitions=repetitions, jobs=jobs,
                              true_offsets=not estimate_offsets)
-    bars = Progress(not quiet)
-    try:
-        result = run_matrix(opts, progress=bars)
-    finally:
-        bars.close()
-    write_outputs(result, out_dir, force=force)
+    with locked_outputs([out], wait):
+        bars = Progress(not quiet)
+        try:
+            result = run_matrix(opts, progress=bars)
+        finally:
+            bars.close()
+        write_outputs(result, out, force=force)
     for line in describe(result):
         click.echo(line)
     if not quiet:

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import click
 
+from kinect_eval.cli.outputs import locked_outputs, wait_option
+
 __all__ = ["command"]
 
 
@@ -42,10 +44,11 @@ def _tasks(value: str | None) -> list[str] | None:
                    "SEED*1000+k, sex and stature drawn from ANSUR II), and OUT_DIR/cohort.toml "
                    "(docs/cohort.md). --name is then ignored.")
 @click.option("--force", is_flag=True, help="Replace OUT_DIR when it is not empty.")
+@wait_option
 def command(out_dir: Path, protocol: str, seed: int, tasks: str | None,
             repetitions: int | None, duration_s: float | None, mocap_rate_hz: float | None,
             profile: str | None, true_offsets: bool, name: str, subjects: int | None,
-            force: bool) -> None:
+            force: bool, wait: bool) -> None:
     """Simulate PROTOCOL and write a session folder OUT_DIR: session.toml, mocap/*.c3d,
     kinect2/*.csv, azure/*.json, and truth/ (true joint centres and segment lengths per trial
     in the mocap frame, true camera poses and clock offsets in cameras.json).
@@ -53,6 +56,18 @@ def command(out_dir: Path, protocol: str, seed: int, tasks: str | None,
     The folder is written whole or not at all; a non-empty OUT_DIR is refused without --force.
     Same seed, same bytes. `kinect-eval validate OUT_DIR` accepts the result.
     """
+    from kinect_eval.io.atomic import prepare_output_dir
+
+    out = prepare_output_dir(out_dir, force=force)  # checked as typed, before any work
+    with locked_outputs([out], wait):
+        _simulate(out, protocol, seed, tasks, repetitions, duration_s, mocap_rate_hz, profile,
+                  true_offsets, name, subjects, force)
+
+
+def _simulate(out_dir: Path, protocol: str, seed: int, tasks: str | None,
+              repetitions: int | None, duration_s: float | None, mocap_rate_hz: float | None,
+              profile: str | None, true_offsets: bool, name: str, subjects: int | None,
+              force: bool) -> None:
     from kinect_eval.simulate.api import simulate_cohort, simulate_session
 
     if subjects is not None:

@@ -401,7 +401,7 @@ def staged_folder(out_dir: str | Path) -> Iterator[Path]:
             stage.chmod(0o755)  # mkdtemp makes 0700; a results folder is a plain folder
         except OSError as exc:
             if is_room_error(exc):
-                raise OutputWriteError(out, exc.strerror) from None
+                raise OutputWriteError(out, _room_reason(exc, parent)) from None
             raise OutputError(f"{out}: cannot create the output folder: "
                               f"{exc.strerror}") from None
         try:

@@ -22,6 +22,14 @@ reports, over subjects (docs/cohort.md).
   on; ``fail_fast`` stops at the first failure instead.
 * The statistics (:func:`kinect_eval.evaluation.cohort.aggregate`) are computed here, in the
   client, once every session is back.
+* Written whole or not at all, and resumable: everything goes into the staging folder
+  ``.NAME.partial`` beside ``--out`` (:func:`kinect_eval.io.atomic.resumable_stage`), renamed
+  onto ``--out`` at the end. A cohort stopped at any point (killed, interrupted) keeps it;
+  ``resume=True`` (``--resume``) continues it: a session is reused when its record
+  (``sessions/.<id>.resume.json``, written when it completed) holds the same key as now
+  (:func:`session_key`: its inputs' hashes, the protocol, the run options, the package
+  version), and run again otherwise. ``cohort.json`` lists both (``reused``,
+  ``recomputed``); the tables are byte-identical to an uninterrupted run's.
 """
 
 from __future__ import annotations
@@ -45,7 +53,7 @@ from typing import Any
 import numpy as np
 
 from kinect_eval import __version__
-from kinect_eval.errors import KinectEvalError, OutputError
+from kinect_eval.errors import Interrupted, KinectEvalError, OutputWriteError
 from kinect_eval.evaluation.cohort import (
     CohortResult,
     SessionOutcome,
@@ -55,7 +63,7 @@ from kinect_eval.evaluation.cohort import (
 from kinect_eval.report.cohort_outputs import write_json, write_outputs
 from kinect_eval.session.cohort import Cohort, CohortSession
 
-__all__ = ["EXECUTORS", "CohortOptions", "evaluate_session", "run_cohort"]
+__all__ = ["EXECUTORS", "CohortOptions", "evaluate_session", "run_cohort", "session_key"]
 
 
 EXECUTORS = ("local", "dask")
@@ -108,13 +116,16 @@ def evaluate_session(session: CohortSession, out_dir: str | None, run_options: A
     """The task of one session: ``run_session`` (outputs into ``out_dir`` when given), then
     :func:`subject_summary`. A :class:`KinectEvalError` (bad input: it would fail the same way
     again) comes back as a failed outcome; any other exception is raised, so that the
-    executor retries the task."""
+    executor retries the task. :class:`OutputWriteError` (no room) is raised: it stops the
+    cohort."""
     from kinect_eval.pipeline.run import RunOptions, run_session
 
     t0 = time.perf_counter()
     opts = dataclasses.replace(run_options or RunOptions(), jobs=1)
     try:
         result = run_session(session.path, out_dir, opts, force=force)
+    except OutputWriteError:
+        raise  # no room for the outputs: the cohort stops (run_cohort)
     except KinectEvalError as exc:
         return SessionOutcome(subject=session.subject, ok=False, error=str(exc),
                               elapsed_s=time.perf_counter() - t0, worker=_worker_name())
@@ -171,6 +182,8 @@ def _local_pass(pending: list[CohortSession], *, pool_size: int,
                 s = running.pop(fut)
                 try:
                     done(fut.result())
+                except OutputWriteError:
+                    raise
                 except BrokenProcessPool as exc:
                     broken = True
                     retry.append((s, f"worker process died ({_describe(exc)})"))
@@ -210,6 +223,8 @@ def _run_local(sessions: Sequence[CohortSession], out_of: Callable[[CohortSessio
                 break
             try:
                 done(task(s, out_of(s), run_options, force=force))
+            except OutputWriteError:
+                raise
             except Exception as exc:  # noqa: BLE001 - retried, then reported
                 retry.append((s, _describe(exc)))
                 if fail_fast:
@@ -237,6 +252,8 @@ def _run_local(sessions: Sequence[CohortSession], out_of: Callable[[CohortSessio
                 o = pool.submit(task, s, out_of(s), run_options, force=True).result()
             o.attempts = attempts
             done(o)
+        except OutputWriteError:
+            raise
         except Exception as exc:  # noqa: BLE001 - a second failure: reported
             why = _describe(exc)
             if isinstance(exc, BrokenProcessPool):
@@ -329,22 +346,144 @@ def _load(cohort: Cohort | str | Path) -> Cohort:
     return load_cohort(cohort)
 
 
-def _check_out(out: Path, cohort: Cohort, force: bool) -> None:
-    from kinect_eval.io.atomic import check_output_location
+def session_key(s: CohortSession, run_options: Any) -> dict[str, Any] | None:
+    """What a session's results depend on, as its resume record keeps it: the sha256 of each
+    of its input files (manifest, protocol, C3D, recordings: the ``inputs`` of its
+    ``run.json``), the protocol's path, the run options and the package version. ``None``
+    when the session cannot be read (it is then run, and fails with its own message)."""
+    from kinect_eval.report.provenance import input_files, jsonable, sha256_file
+    from kinect_eval.session.manifest_file import load_session
 
-    res = out.resolve()
-    for s in cohort.sessions:
-        sp = s.path.resolve()
-        if res == sp or sp in res.parents or res in sp.parents:
-            raise OutputError(f"{out}: the output folder must not contain or be inside the "
-                              f"session folder {s.path} (inputs are never touched)")
-    if out.exists():
-        if not out.is_dir():
-            raise OutputError(f"{out}: exists and is not a folder")
-        if any(out.iterdir()) and not force:
-            raise OutputError(f"{out}: folder exists and is not empty (use --force to replace "
-                              "its contents)")
-    check_output_location(out)
+    try:
+        session = load_session(s.path)
+        inputs = {str(p): sha256_file(Path(p)) for p in input_files(session)}
+    except (KinectEvalError, OSError):
+        return None
+    return {"kinect_eval_version": __version__, "session": str(Path(s.path).resolve()),
+            "protocol": str(session.protocol_path), "inputs": inputs,
+            "run_options": jsonable(dataclasses.asdict(run_options))}
+
+
+def _record_path(sessions: Path, subject: str) -> Path:
+    return sessions / f".{subject}.resume.json"
+
+
+def _table_json(df: Any) -> dict[str, Any]:
+    """A table as JSON that reads back identical (Python's float repr round-trips)."""
+    return {"columns": [str(c) for c in df.columns], "dtypes": [str(t) for t in df.dtypes],
+            "data": [df[c].tolist() for c in df.columns]}
+
+
+def _table_from(d: dict[str, Any]) -> Any:
+    import pandas as pd
+
+    return pd.DataFrame({c: pd.Series(v, dtype=t)
+                         for c, t, v in zip(d["columns"], d["dtypes"], d["data"], strict=True)})
+
+
+def _write_record(sessions: Path, o: SessionOutcome, key: dict[str, Any]) -> None:
+    """The resume record of a completed session (after its folder is in place)."""
+    from kinect_eval.io.atomic import write_text
+
+    rec = {"key": key, "summary": _table_json(o.summary),
+           "outcome": {"elapsed_s": o.elapsed_s, "worker": o.worker, "attempts": o.attempts,
+                       "inputs": o.inputs, "session_timings_s": o.session_timings_s}}
+    write_text(_record_path(sessions, o.subject), json.dumps(rec, sort_keys=True) + "\n")
+
+
+def _reusable(sessions: Path, s: CohortSession, key: dict[str, Any] | None
+              ) -> SessionOutcome | None:
+    """The recorded outcome of ``s`` when its folder is complete and its key is ``key``."""
+    rec_path = _record_path(sessions, s.subject)
+    if key is None or not (sessions / s.subject / "run.json").is_file():
+        return None
+    try:
+        rec = json.loads(rec_path.read_text(encoding="utf-8"))
+        if rec.get("key") != key:
+            return None
+        o = rec["outcome"]
+        return SessionOutcome(subject=s.subject, ok=True, summary=_table_from(rec["summary"]),
+                              elapsed_s=float(o["elapsed_s"]), worker=str(o["worker"]),
+                              attempts=int(o["attempts"]), inputs=dict(o["inputs"]),
+                              session_timings_s=dict(o["session_timings_s"]))
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def _tidy_sessions(sessions: Path, subjects: Sequence[str]) -> None:
+    """In a stopped run's ``sessions/``: what its killed processes left (staging folders,
+    temporary files, locks) removed, and what is not one of ``subjects`` (a session dropped
+    from the cohort since)."""
+    from kinect_eval.io.atomic import output_lock
+
+    known = set(subjects)
+    for sid in subjects:
+        with output_lock(sessions / sid):  # removes that session's leftovers
+            pass
+    records = {_record_path(sessions, sid).name for sid in subjects}
+    for p in sessions.iterdir():
+        if p.name in known or p.name in records:
+            continue
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p)
+        else:
+            p.unlink()
+
+
+def _link_tree(src: Path, dst: Path) -> None:
+    """``src`` copied to ``dst`` as hard links (outputs are never changed in place)."""
+    def link(a: str, b: str) -> None:
+        try:
+            os.link(a, b)
+        except OSError:
+            shutil.copy2(a, b)
+
+    shutil.copytree(src, dst, copy_function=link, symlinks=True)
+
+
+def _start_stage(out: Path, co: Cohort, keys: dict[str, dict[str, Any] | None],
+                 resume: bool) -> tuple[Path, dict[str, SessionOutcome]]:
+    """The staging folder (a stopped run's with ``resume``, else a new one) and the
+    sessions it can reuse. Resuming a complete ``--out`` (no stopped run): its sessions
+    are linked into a new staging folder."""
+    from kinect_eval.io.atomic import resumable_stage
+
+    stage = resumable_stage(out)
+    sessions = stage / "sessions"
+    if not resume and stage.exists():
+        shutil.rmtree(stage)
+    if resume and not stage.exists() and (out / "cohort.json").is_file():
+        sessions.mkdir(parents=True)
+        for s in co.sessions:
+            for src in (out / "sessions" / s.subject, _record_path(out / "sessions", s.subject)):
+                if src.is_dir():
+                    _link_tree(src, sessions / src.name)
+                elif src.is_file():
+                    os.link(src, sessions / src.name)
+    sessions.mkdir(parents=True, exist_ok=True)
+    for p in stage.iterdir():  # a stopped run's cohort files: written again at the end
+        if p.name != "sessions":
+            shutil.rmtree(p) if p.is_dir() and not p.is_symlink() else p.unlink()
+    _tidy_sessions(sessions, [s.subject for s in co.sessions])
+    reused: dict[str, SessionOutcome] = {}
+    for s in co.sessions:
+        o = _reusable(sessions, s, keys.get(s.subject)) if resume else None
+        if o is not None:
+            reused[s.subject] = o
+            continue
+        _record_path(sessions, s.subject).unlink(missing_ok=True)
+        if (sessions / s.subject).exists():
+            shutil.rmtree(sessions / s.subject)
+    return stage, reused
+
+
+def _prepare_out(out_dir: str | Path, co: Cohort, force: bool, resume: bool) -> Path:
+    from kinect_eval.io.atomic import prepare_output_dir, resolve_output_dir
+
+    target = resolve_output_dir(out_dir)
+    own = resume and (target / "cohort.json").is_file()  # a cohort's output: resumed
+    return prepare_output_dir(out_dir, force=force, replaceable=own,
+                              inputs=[s.path for s in co.sessions])
 
 
 def _fused_placements_of(cohort: Cohort, run_options: Any) -> dict[str, list[float]]:
@@ -365,18 +504,24 @@ def _fused_placements_of(cohort: Cohort, run_options: Any) -> dict[str, list[flo
 
 def run_cohort(cohort: Cohort | str | Path, out_dir: str | Path | None = None,
                options: CohortOptions | None = None, *, force: bool = False,
-               client: Any = None,
+               resume: bool = False, client: Any = None,
                progress: Callable[[SessionOutcome, int, int], None] | None = None,
+               on_reuse: Callable[[list[str]], None] | None = None,
                _task: Callable[..., SessionOutcome] | None = None) -> CohortResult:
     """Run every session of ``cohort`` and aggregate; write everything to ``out_dir`` when
-    given (each session into ``out_dir/sessions/<subject>``, then the cohort's tables, figures,
-    ``cohort_report.pdf`` and ``cohort.json``, each file atomically).
+    given (each session into ``sessions/<subject>``, then the cohort's tables, figures,
+    ``cohort_report.pdf`` and ``cohort.json``), staged in ``.NAME.partial`` beside it and
+    renamed onto it at the end: written whole or not at all.
 
-    ``client``: a ``distributed.Client`` to use with ``executor="dask"`` (else one is
-    connected to ``options.scheduler``). ``progress(outcome, done, total)`` after each session.
-    ``_task`` replaces :func:`evaluate_session` (tests: a task that crashes its worker).
-    Failed sessions are in ``result.failed``; the run itself raises only for bad requests
-    (a bad ``cohort.toml``, an output folder that cannot be written).
+    ``resume``: continue a stopped run of the same ``out_dir`` (or a complete one), reusing
+    each session whose key (:func:`session_key`) is unchanged; ``on_reuse(subjects)`` is
+    called with them before the others start. ``client``: a ``distributed.Client`` to use
+    with ``executor="dask"`` (else one is connected to ``options.scheduler``).
+    ``progress(outcome, done, total)`` after each session. ``_task`` replaces
+    :func:`evaluate_session` (tests: a task that crashes its worker). Failed sessions are in
+    ``result.failed``; the run itself raises only for bad requests (a bad ``cohort.toml``, an
+    output folder that cannot be written or that another process is writing) and for a
+    want of room (:class:`OutputWriteError`: the staging folder is removed).
     """
     from kinect_eval.pipeline.run import RunOptions
 
@@ -388,66 +533,105 @@ def run_cohort(cohort: Cohort | str | Path, out_dir: str | Path | None = None,
         raise KinectEvalError(f"--jobs must be at least 1, not {opts.jobs}")
     co = _load(cohort)
     run_options = dataclasses.replace(opts.run or RunOptions(), jobs=1)
-    cl = client
-    if opts.executor == "dask" and cl is None:  # connect before any output is made
-        cl = _dask_client(opts.scheduler)
     with contextlib.ExitStack() as stack:
-        if cl is not None and client is None:
+        cl = client
+        if opts.executor == "dask" and cl is None:  # connect before any output is made
+            cl = _dask_client(opts.scheduler)
             stack.callback(cl.close)
-        out = Path(out_dir) if out_dir is not None else None
-        if out is not None:
-            from kinect_eval.io.atomic import resolve_output_dir
+        if out_dir is None:
+            return _run_cohort(co, None, opts, run_options, {}, {}, cl, progress, _task)
+        return _run_into(out_dir, co, opts, run_options, force, resume, cl, progress,
+                         on_reuse, _task)
 
-            out = resolve_output_dir(out)
-            _check_out(out, co, force)
-            if force and out.exists():
-                for child in out.iterdir():
-                    if child.is_dir() and not child.is_symlink():
-                        shutil.rmtree(child)
-                    else:
-                        child.unlink()
-            (out / "sessions").mkdir(parents=True, exist_ok=True)
 
-        def out_of(s: CohortSession) -> str | None:
-            return str(out / "sessions" / s.subject) if out is not None else None
+def _run_into(out_dir: str | Path, co: Cohort, opts: CohortOptions, run_options: Any,
+              force: bool, resume: bool, client: Any,
+              progress: Callable[[SessionOutcome, int, int], None] | None,
+              on_reuse: Callable[[list[str]], None] | None,
+              _task: Callable[..., SessionOutcome] | None) -> CohortResult:
+    """:func:`run_cohort` with an output folder: staged, resumable, locked."""
+    from kinect_eval.io.atomic import commit_stage, is_room_error, output_lock
 
-        n_done = 0
+    out = _prepare_out(out_dir, co, force, resume)
+    with output_lock(out):
+        keys = {s.subject: session_key(s, run_options) for s in co.sessions}
+        stage, reused = _start_stage(out, co, keys, resume)
+        if on_reuse is not None:
+            on_reuse(list(reused))
+        try:
+            result = _run_cohort(co, stage, opts, run_options, keys, reused, client,
+                                 progress, _task)
+            commit_stage(stage, out)
+        except Interrupted as exc:
+            exc.hint = "the sessions completed so far are kept: give --resume to continue"
+            raise
+        except OutputWriteError as exc:
+            shutil.rmtree(stage, ignore_errors=True)
+            raise OutputWriteError(out, exc.reason) from None
+        except OSError as exc:
+            if not is_room_error(exc):
+                raise
+            shutil.rmtree(stage, ignore_errors=True)
+            raise OutputWriteError(out, exc.strerror or "no room") from None
+    result.out_dir = out
+    return result
 
-        def on_done(o: SessionOutcome) -> None:
-            nonlocal n_done
-            n_done += 1
-            if progress is not None:
-                progress(o, n_done, len(co.sessions))
 
-        task = _task or evaluate_session
-        t0 = time.perf_counter()
-        if opts.executor == "local":
-            outcomes = _run_local(co.sessions, out_of, opts.jobs, run_options, force,
-                                  opts.fail_fast, on_done, task)
-            executor = {"executor": "local", "jobs": opts.jobs}
-        else:
-            outcomes = _run_dask(cl, co.sessions, out_of, run_options, force, opts.fail_fast,
-                                 on_done, task)
-            info = cl.scheduler_info()
-            executor = {"executor": "dask", "scheduler": str(cl.scheduler.address),
-                        "workers": len(info.get("workers", {}))}
-        t_sessions = time.perf_counter() - t0
-        t1 = time.perf_counter()
-        tables = aggregate(co, outcomes, _fused_placements_of(co, opts.run) or None)
-        t_aggregate = time.perf_counter() - t1
-        summary = _summary(co, outcomes, executor, run_options,
-                           {"sessions": t_sessions, "aggregate": t_aggregate})
-        result = CohortResult(cohort=co, outcomes=outcomes, tables=tables, summary=summary)
-        if out is not None:
-            t2 = time.perf_counter()
-            write_outputs(result, out)
-            result.summary["timings_s"]["outputs"] = time.perf_counter() - t2
-            result.summary["timings_s"]["total"] = time.perf_counter() - t0
-            from kinect_eval.io.atomic import write_text
+def _run_cohort(co: Cohort, stage: Path | None, opts: CohortOptions,
+                run_options: Any, keys: dict[str, dict[str, Any] | None],
+                reused: dict[str, SessionOutcome], cl: Any,
+                progress: Callable[[SessionOutcome, int, int], None] | None,
+                _task: Callable[..., SessionOutcome] | None) -> CohortResult:
+    """The sessions not in ``reused`` run, the statistics, the outputs into ``stage``."""
+    sessions = stage / "sessions" if stage is not None else None
 
-            write_text(out / "cohort.json", write_json(result.summary))
-            result.out_dir = out
-        return result
+    def out_of(s: CohortSession) -> str | None:
+        return str(sessions / s.subject) if sessions is not None else None
+
+    n_done = len(reused)
+
+    def on_done(o: SessionOutcome) -> None:
+        nonlocal n_done
+        n_done += 1
+        key = keys.get(o.subject)
+        if sessions is not None and o.ok and key is not None and o.inputs == key["inputs"]:
+            _write_record(sessions, o, key)
+        if progress is not None:
+            progress(o, n_done, len(co.sessions))
+
+    todo = [s for s in co.sessions if s.subject not in reused]
+    task = _task or evaluate_session
+    t0 = time.perf_counter()
+    if opts.executor == "local":
+        ran = _run_local(todo, out_of, opts.jobs, run_options, False, opts.fail_fast,
+                         on_done, task) if todo else []
+        executor = {"executor": "local", "jobs": opts.jobs}
+    else:
+        ran = _run_dask(cl, todo, out_of, run_options, False, opts.fail_fast, on_done,
+                        task) if todo else []
+        info = cl.scheduler_info()
+        executor = {"executor": "dask", "scheduler": str(cl.scheduler.address),
+                    "workers": len(info.get("workers", {}))}
+    by = {**reused, **{o.subject: o for o in ran}}
+    outcomes = [by[s.subject] for s in co.sessions]
+    t_sessions = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    tables = aggregate(co, outcomes, _fused_placements_of(co, opts.run) or None)
+    t_aggregate = time.perf_counter() - t1
+    summary = _summary(co, outcomes, executor, run_options,
+                       {"sessions": t_sessions, "aggregate": t_aggregate})
+    summary["reused"] = [s.subject for s in co.sessions if s.subject in reused]
+    summary["recomputed"] = [s.subject for s in todo]
+    result = CohortResult(cohort=co, outcomes=outcomes, tables=tables, summary=summary)
+    if stage is not None:
+        from kinect_eval.io.atomic import write_text
+
+        t2 = time.perf_counter()
+        write_outputs(result, stage)
+        result.summary["timings_s"]["outputs"] = time.perf_counter() - t2
+        result.summary["timings_s"]["total"] = time.perf_counter() - t0
+        write_text(stage / "cohort.json", write_json(result.summary))
+    return result
 
 
 def _summary(co: Cohort, outcomes: Sequence[SessionOutcome], executor: dict[str, Any],

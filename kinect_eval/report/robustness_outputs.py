@@ -6,7 +6,6 @@ import json
 from dataclasses import asdict
 from pathlib import Path
 
-from kinect_eval.errors import OutputError
 from kinect_eval.evaluation.robustness import (
     RobustnessResult,
     cell_verdicts,
@@ -15,17 +14,15 @@ from kinect_eval.evaluation.robustness import (
     markdown_table,
     verdict_lines,
 )
-from kinect_eval.io.atomic import staged_folder
+from kinect_eval.io.atomic import prepare_output_dir, staged_folder
 
 __all__ = ["check_out_dir", "write_outputs"]
 
 
-def check_out_dir(out_dir: Path, force: bool) -> None:
-    if out_dir.exists() and not out_dir.is_dir():
-        raise OutputError(f"{out_dir}: exists and is not a folder")
-    if out_dir.is_dir() and any(out_dir.iterdir()) and not force:
-        raise OutputError(f"{out_dir}: folder exists and is not empty (use --force to replace "
-                          "its contents)")
+def check_out_dir(out_dir: Path, force: bool) -> Path:
+    """Refuse a bad ``--out`` before the long work (one line naming it as given); returns the
+    folder to write (a link's target)."""
+    return prepare_output_dir(out_dir, force=force)
 
 
 def write_outputs(result: RobustnessResult, out_dir: str | Path, *, force: bool = False
@@ -34,8 +31,7 @@ def write_outputs(result: RobustnessResult, out_dir: str | Path, *, force: bool 
     ``robustness.pdf`` and ``robustness.json`` (options, variants, wall times), staged in a
     hidden folder and renamed onto ``out_dir``: written whole or not at all."""
     from kinect_eval.report import figures as report
-    out = Path(out_dir)
-    check_out_dir(out, force)
+    out = check_out_dir(Path(out_dir), force)
     with staged_folder(out) as stage:
         result.table.to_csv(stage / "robustness.csv", index=False, float_format="%.3f")
         result.by_seed.to_csv(stage / "robustness_by_seed.csv", index=False,
