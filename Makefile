@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install test test-long check bench bench-scaling reproduce-paper reproduce-cohort robustness clean constraints
+.PHONY: install test test-long test-faults check bench bench-scaling reproduce-paper reproduce-cohort robustness clean constraints
 
 # constraints.txt pins the versions the tests ran with (make constraints rewrites it).
 # setuptools prints an "Editable installation" notice for every editable install of a project
@@ -23,6 +23,11 @@ test: $(STAMP)
 
 test-long: $(STAMP)
 	$(BIN)/python -m pytest -m long
+
+# The faults tier (docs/run.md, "What survives what"): real runs killed at random instants,
+# interrupted, out of room, run twice at once, resumed, on read-only inputs.
+test-faults: $(STAMP)
+	$(BIN)/python -m pytest -m faults tests/faults
 
 check: $(STAMP)
 	$(BIN)/ruff check kinect_eval cli tests bench
