@@ -23,9 +23,10 @@ from pathlib import Path
 
 #: the command line of the CLI, as a user's shell would start it
 KE = [sys.executable, "-m", "kinect_eval.cli.main"]
-#: the small session every run here uses (kinect-eval simulate options)
-SMALL = ["--protocol", "colombel2020", "--tasks", "squat", "--repetitions", "1",
-         "--duration-s", "4"]
+#: the short trials of every simulated session here (kinect-eval simulate options)
+SHORT = ["--tasks", "squat", "--repetitions", "1", "--duration-s", "4"]
+#: the small session every run here uses
+SMALL = ["--protocol", "colombel2020", *SHORT]
 #: seconds a command may take to stop after SIGINT / SIGTERM
 STOP_S = 2.0
 

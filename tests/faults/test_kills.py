@@ -27,6 +27,7 @@ from faultkit import (
     one_line,
     run,
     start,
+    stopped,
     tree,
     wait_until,
 )
@@ -47,10 +48,11 @@ Args = Callable[[Path, bool], list[str]]
 
 def _kill_scenario(args: Args, out: Path, logs: Path, rng: np.random.Generator, *,
                    n_random: int, exact: tuple[str, ...], pauses: tuple[str, ...],
-                   extra: tuple[Path, ...] = ()) -> dict[str, str]:
+                   extra: tuple[Path, ...] = (), busy: bool = False) -> dict[str, str]:
     """The reference run, then kills at ``n_random`` random instants and at the ``pauses``
     of the final rename, each checked; then a successful run, after which nothing is left
-    beside ``out`` (nor beside the ``extra`` folders the command writes)."""
+    beside ``out`` (nor beside the ``extra`` folders the command writes). ``busy``: while
+    stopped before its rename, a second run of the same output fails at once, naming it."""
     t0 = time.monotonic()
     ok(run(args(out, False), logs))
     took = time.monotonic() - t0
@@ -72,6 +74,11 @@ def _kill_scenario(args: Args, out: Path, logs: Path, rng: np.random.Generator, 
     for point in pauses:
         before = tree(out)
         p = start(args(out, True), logs, env={PAUSE: point})
+        if busy:
+            assert wait_until(lambda p=p: stopped(p.pid) or p.popen.poll() is not None)
+            second = run(args(out, True), logs)
+            assert second.popen.returncode == 1 and stopped(p.pid)
+            assert f"another kinect-eval run is writing it (pid {p.pid} " in second.stderr
         kill_when_paused(p)
         now = tree(out)
         if point == "commit":   # stopped with the new output complete beside it, unswapped
@@ -95,7 +102,7 @@ def test_run_killed_at_random_instants_and_in_the_final_rename(session_dir, work
                 "--jobs", "2", *(["--force"] if force else [])]
 
     _kill_scenario(args, base / "out", base / "logs", rng, n_random=3,
-                   exact=(".csv",), pauses=("commit",))
+                   exact=(".csv",), pauses=("commit",), busy=True)
     # a run into a new folder killed at a random instant: the folder is absent or whole
     fresh = base / "fresh"
     p = start(args(fresh, False), base / "logs")
