@@ -22,8 +22,9 @@ What survives what (``docs/run.md``, "What survives what"):
   that reaches the file-size limit exactly is taken as cut short (a writer that does not
   check its writes, as ezc3d's, would otherwise leave it truncated).
 
-``KINECT_EVAL_FAULT_PAUSE=commit|exchanged|aside`` stops the process (SIGSTOP) at that point
-of the final rename, for the tests that kill a run there (``tests/faults``).
+``KINECT_EVAL_FAULT_PAUSE=POINT`` or ``POINT:NAME`` (``commit``, ``exchanged``, ``aside``) stops
+the process (SIGSTOP) at that point of the final rename (of the output named ``NAME`` only),
+for the tests that kill a run there (``tests/faults``).
 """
 
 from __future__ import annotations
@@ -309,9 +310,10 @@ def remove_leftovers(out_dir: str | Path) -> list[Path]:
 # --------------------------------------------------------------------------- folders
 
 
-def _pause(point: str) -> None:
-    """Stop here (SIGSTOP) when :data:`FAULT_PAUSE_ENV` names ``point`` (fault tests)."""
-    if os.environ.get(FAULT_PAUSE_ENV) == point:
+def _pause(point: str, out: Path) -> None:
+    """Stop here (SIGSTOP) when :data:`FAULT_PAUSE_ENV` is ``point`` or ``point:NAME`` with
+    ``NAME`` the output's name (fault tests)."""
+    if os.environ.get(FAULT_PAUSE_ENV) in (point, f"{point}:{out.name}"):
         os.kill(os.getpid(), signal.SIGSTOP)
 
 
@@ -347,7 +349,7 @@ def commit_stage(stage: str | Path, out_dir: str | Path) -> None:
     the old folder or the new one, or (the two-rename case only) missing until the next run.
     """
     stage, out = Path(stage), Path(out_dir)
-    _pause("commit")
+    _pause("commit", out)
     if not os.path.lexists(out):
         try:
             os.rename(stage, out)
@@ -356,13 +358,13 @@ def commit_stage(stage: str | Path, out_dir: str | Path) -> None:
             if exc.errno not in (errno.EEXIST, errno.ENOTEMPTY):
                 raise
     if _exchange(stage, out):
-        _pause("exchanged")
+        _pause("exchanged", out)
         shutil.rmtree(stage, ignore_errors=True)
         return
     old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
     os.rename(out, old)  # onto the empty folder just made
     try:
-        _pause("aside")
+        _pause("aside", out)
         os.rename(stage, out)
     except BaseException:
         os.rename(old, out)

@@ -59,7 +59,6 @@ _N = [0]
 
 
 def start(args: Sequence[str], logs: Path, *, env: dict[str, str] | None = None,
-          preexec_fn: Callable[[], None] | None = None,
           prefix: Sequence[str] = ()) -> Proc:
     """``kinect-eval ARGS`` started in its own session, stdout/stderr into files in ``logs``."""
     _N[0] += 1
@@ -69,8 +68,7 @@ def start(args: Sequence[str], logs: Path, *, env: dict[str, str] | None = None,
     full_env.update(env or {})
     with open(err.with_suffix(".out"), "wb") as out_fh, open(err, "wb") as err_fh:
         p = subprocess.Popen([*prefix, *KE, *args], stdout=out_fh, stderr=err_fh,
-                             stdin=subprocess.DEVNULL, env=full_env, start_new_session=True,
-                             preexec_fn=preexec_fn)
+                             stdin=subprocess.DEVNULL, env=full_env, start_new_session=True)
     return Proc(p, err, time.monotonic())
 
 
@@ -237,3 +235,32 @@ def run_in_namespace(args: Sequence[str], logs: Path, *, tmpfs: Sequence[tuple[P
     p = run(args, logs, prefix=prefix)
     assert p.popen.returncode == 0, p.stderr
     return p, json.loads(result.read_text(encoding="utf-8"))
+
+
+#: test name -> (its body, the fixtures it takes): run in a background thread (conftest)
+LANES: dict[str, tuple[Callable[..., None], tuple[str, ...]]] = {}
+
+
+def lane(test_name: str, *fixtures: str) -> Callable[[Callable[..., None]], Callable[..., None]]:
+    """Register ``fn(**fixtures)`` as the body of the test ``test_name``, to run in the
+    background lane from the start of the session, beside the other tests (the machine has
+    two cores; each command here uses one). The test itself waits for it (:func:`joined`)."""
+    def register(fn: Callable[..., None]) -> Callable[..., None]:
+        LANES[test_name] = (fn, fixtures)
+        return fn
+    return register
+
+
+def joined(lanes: dict, test_name: str) -> None:
+    """Wait for the background body of ``test_name``; its failure is this test's."""
+    lanes[test_name].result()
+
+
+def limited(file_size_b: int, ignore_sigxfsz: bool) -> list[str]:
+    """A command prefix that sets ``RLIMIT_FSIZE`` (and ignores SIGXFSZ) then executes the
+    command: the limit is set in the child without ``preexec_fn`` (unsafe beside threads)."""
+    code = ("import os, resource, signal, sys; "
+            f"resource.setrlimit(resource.RLIMIT_FSIZE, ({file_size_b}, {file_size_b})); "
+            + ("signal.signal(signal.SIGXFSZ, signal.SIG_IGN); " if ignore_sigxfsz else "")
+            + "os.execv(sys.argv[1], sys.argv[1:])")
+    return [sys.executable, "-c", code]

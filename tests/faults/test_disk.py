@@ -4,13 +4,11 @@ untouched."""
 
 from __future__ import annotations
 
-import resource
-import signal
-
 import pytest
 from faultkit import (
     SMALL,
     beside,
+    limited,
     namespaces_reason,
     one_line,
     run,
@@ -23,20 +21,12 @@ pytestmark = pytest.mark.faults
 LIMIT_B = 64 * 1024  # the fused skeletons' CSV (~100 KB) and the mocap C3D (~140 KB) exceed it
 
 
-def _file_size_limit(ignore_sigxfsz: bool):
-    def pre() -> None:
-        resource.setrlimit(resource.RLIMIT_FSIZE, (LIMIT_B, LIMIT_B))
-        if ignore_sigxfsz:  # else the CLI ignores it itself
-            signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
-    return pre
-
-
 def test_run_under_a_file_size_limit(session_dir, work):
     base = work / "efbig-run"
     out = base / "out"
     before = stamps(session_dir)
     p = run(["run", str(session_dir), "--out", str(out), "--quiet", "--variants", "H",
-             "--jobs", "1"], base / "logs", preexec_fn=_file_size_limit(True))
+             "--jobs", "1"], base / "logs", prefix=limited(LIMIT_B, True))
     assert p.popen.returncode == 1, p.stderr
     line = one_line(p.stderr)
     assert line.startswith(f"error: {out}: cannot write the output: File too large"), line
@@ -53,7 +43,7 @@ def test_simulate_under_a_file_size_limit(work, ignore_sigxfsz):
     base = work / f"efbig-simulate-{ignore_sigxfsz}"
     out = base / "out"
     p = run(["simulate", str(out), *SMALL, "--seed", "4"], base / "logs",
-            preexec_fn=_file_size_limit(ignore_sigxfsz))
+            prefix=limited(LIMIT_B, ignore_sigxfsz))
     assert p.popen.returncode == 1, p.stderr
     line = one_line(p.stderr)
     assert line.startswith(f"error: {out}: cannot write the output: File too large"), line

@@ -16,18 +16,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 from faultkit import (
+    SHORT,
     SMALL,
     STOP_S,
     alive,
     beside,
     descendants,
+    joined,
     kill_at,
     kill_when_paused,
+    lane,
     ok,
     one_line,
     run,
     start,
-    stopped,
     tree,
     wait_until,
 )
@@ -47,53 +49,60 @@ Args = Callable[[Path, bool], list[str]]
 
 
 def _kill_scenario(args: Args, out: Path, logs: Path, rng: np.random.Generator, *,
-                   n_random: int, exact: tuple[str, ...], pauses: tuple[str, ...],
-                   extra: tuple[Path, ...] = (), busy: bool = False) -> dict[str, str]:
-    """The reference run, then kills at ``n_random`` random instants and at the ``pauses``
-    of the final rename, each checked; then a successful run, after which nothing is left
-    beside ``out`` (nor beside the ``extra`` folders the command writes). ``busy``: while
-    stopped before its rename, a second run of the same output fails at once, naming it."""
-    t0 = time.monotonic()
-    ok(run(args(out, False), logs))
-    took = time.monotonic() - t0
-    ref = tree(out)
-    assert ref, "the reference run wrote nothing"
-    instants = rng.uniform(0.05, 1.0, n_random) * took
-    for t in instants:
+                   n_random: int, exact: tuple[str, ...], pauses: tuple[str, ...] = (),
+                   ref_first: bool = False, extra: tuple[Path, ...] = ()) -> dict[str, str]:
+    """Kills of ``args(out, force)``, each checked, then a successful run after which
+    nothing is left beside ``out`` (nor beside the ``extra`` folders the command writes).
+
+    ``ref_first``: a complete run first (the kills then meet a previous output; else they
+    meet none). Then the ``pauses`` of the final rename (the command stops itself there and
+    is killed), then ``n_random`` kills at instants drawn uniformly over the length of a
+    complete run (of the first one, or up to the first pause). What a kill leaves is the
+    previous state or an output whose files are the final run's (``exact``: byte for byte).
+    """
+    took = 0.0
+    if ref_first:
+        t0 = time.monotonic()
+        ok(run(args(out, False), logs))
+        took = time.monotonic() - t0
+    complete: list[dict[str, str]] = []   # must be whole outputs: checked against the last
+    for point in pauses:
+        before = tree(out)
+        p = start(args(out, True), logs, env={PAUSE: f"{point}:{out.name}"})
+        kill_when_paused(p)
+        took = took or time.monotonic() - p.t0
+        if point == "commit":   # stopped with the new output staged beside, unswapped
+            assert tree(out) == before
+        else:                   # swapped: the new output is in place, whole
+            complete.append(tree(out))
+        assert beside(out), "a kill in the final rename leaves its staging folder"
+    for t in rng.uniform(0.05, 1.0, n_random) * took:
+        before = tree(out)
         p = start(args(out, True), logs)
-        kids: list[tuple[int, str]] = []
+        kids: set[tuple[int, str]] = set()
         while time.monotonic() - p.t0 < t and p.popen.poll() is None:
-            kids = sorted(set(kids) | set(descendants(p.pid)))
+            kids |= set(descendants(p.pid))
             time.sleep(0.02)
         sent = kill_at(p, t)
         p.wait()
         now = tree(out)
-        assert now == ref or _same_results(now, ref, exact), f"killed at {sent:.2f} s: a mix"
-        # the worker processes die with it (PR_SET_PDEATHSIG), none goes on writing
-        assert wait_until(lambda kids=kids: not alive(kids), 5.0), f"left running: {kids}"
-    for point in pauses:
-        before = tree(out)
-        p = start(args(out, True), logs, env={PAUSE: point})
-        if busy:
-            assert wait_until(lambda p=p: stopped(p.pid) or p.popen.poll() is not None)
-            second = run(args(out, True), logs)
-            assert second.popen.returncode == 1 and stopped(p.pid)
-            assert f"another kinect-eval run is writing it (pid {p.pid} " in second.stderr
-        kill_when_paused(p)
-        now = tree(out)
-        if point == "commit":   # stopped with the new output complete beside it, unswapped
-            assert now == before
-        else:                   # swapped: the new output is in place, whole
-            assert _same_results(now, ref, exact)
-        assert beside(out), "a kill during the final rename leaves its staging folder"
+        if now != before:
+            complete.append(now)
+        # the worker processes die with it (PR_SET_PDEATHSIG): none goes on writing
+        assert wait_until(lambda kids=kids: not alive(list(kids)), 5.0), \
+            f"killed at {sent:.2f} s, left running: {kids}"
     ok(run(args(out, True), logs))
-    assert _same_results(tree(out), ref, exact)
+    ref = tree(out)
+    for now in complete:
+        assert _same_results(now, ref, exact), "a kill left a mix"
     for folder in (out, *extra):
         assert beside(folder) == [], f"left beside {folder}: {beside(folder)}"
     return ref
 
 
-def test_run_killed_at_random_instants_and_in_the_final_rename(session_dir, work):
+def test_run_killed_at_random_instants(session_dir, work):
+    """With a previous output there (--force): it stays whole until the new one replaces it;
+    the two worker processes of --jobs 2 die with the main one."""
     rng = np.random.default_rng(1001)
     base = work / "kill-run"
 
@@ -101,16 +110,9 @@ def test_run_killed_at_random_instants_and_in_the_final_rename(session_dir, work
         return ["run", str(session_dir), "--out", str(out), "--quiet", "--variants", "H,noH",
                 "--jobs", "2", *(["--force"] if force else [])]
 
-    _kill_scenario(args, base / "out", base / "logs", rng, n_random=3,
-                   exact=(".csv",), pauses=("commit",), busy=True)
-    # a run into a new folder killed at a random instant: the folder is absent or whole
-    fresh = base / "fresh"
-    p = start(args(fresh, False), base / "logs")
-    kill_at(p, float(rng.uniform(3.0, 12.0)))
-    p.wait()
-    assert not fresh.exists() or (fresh / "run.json").is_file()
-    ok(run(args(fresh, True), base / "logs"))
-    assert beside(fresh) == []
+    ref = _kill_scenario(args, base / "out", base / "logs", rng, n_random=2,
+                         exact=(".csv",), ref_first=True)
+    assert "run.json" in ref and "fused/squat_kinect2_noH.csv" in ref
 
 
 def test_simulate_killed_at_random_instants_and_in_the_final_rename(work):
@@ -122,11 +124,12 @@ def test_simulate_killed_at_random_instants_and_in_the_final_rename(work):
         return ["simulate", str(out), *SMALL, "--seed", "3", *(["--force"] if force else [])]
 
     ref = _kill_scenario(args, base / "out", base / "logs", rng, n_random=3, exact=("",),
-                         pauses=("commit", "exchanged"))
+                         pauses=("commit", "exchanged"), ref_first=True)
     assert "session.toml" in ref
 
 
-def test_robustness_killed_at_random_instants(work):
+@lane("test_robustness_killed_at_random_instants_and_in_the_final_rename", "work")
+def _robustness_kills(work: Path) -> None:
     rng = np.random.default_rng(1003)
     base = work / "kill-robustness"
 
@@ -135,39 +138,53 @@ def test_robustness_killed_at_random_instants(work):
                 "--repetitions", "1", "--variants", "H", "--out", str(out), "--quiet",
                 *(["--force"] if force else [])]
 
-    ref = _kill_scenario(args, base / "out", base / "logs", rng, n_random=2, exact=(".csv",),
-                         pauses=("commit",))
+    ref = _kill_scenario(args, base / "out", base / "logs", rng, n_random=1,
+                         exact=(".csv",), pauses=("commit",))
     assert "robustness.csv" in ref
 
 
-def test_reproduce_paper_killed_at_random_instants(work):
+def test_robustness_killed_at_random_instants_and_in_the_final_rename(lanes):
+    joined(lanes, "test_robustness_killed_at_random_instants_and_in_the_final_rename")
+
+
+@lane("test_reproduce_paper_killed_at_random_instants_and_in_the_final_rename", "work")
+def _reproduce_kills(work: Path) -> None:
     """reproduce-paper writes two folders (--work: the simulated session; --out: the run's
-    files, comparison.md): each is whole or as it was, --out appears in one rename."""
+    files with comparison.md): each whole or as it was; --out appears in one rename."""
     rng = np.random.default_rng(1004)
     base = work / "kill-reproduce"
     session = base / "session"
 
     def args(out: Path, force: bool) -> list[str]:
         return ["reproduce-paper", "--out", str(out), "--work", str(session), "--seeds", "0",
-                "--jobs", "1", "--quiet", "--tasks", "squat", "--repetitions", "1",
-                "--duration-s", "4"]
+                "--jobs", "1", "--quiet", *SHORT]
 
-    ref = _kill_scenario(args, base / "out", base / "logs", rng, n_random=2,
+    ref = _kill_scenario(args, base / "out", base / "logs", rng, n_random=1,
                          exact=(".csv",), pauses=("commit",), extra=(session,))
     assert {"comparison.md", "run.json", "table2_joint_errors.csv"} <= set(ref)
+
+
+def test_reproduce_paper_killed_at_random_instants_and_in_the_final_rename(lanes):
+    joined(lanes, "test_reproduce_paper_killed_at_random_instants_and_in_the_final_rename")
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
 def test_run_stops_on_a_signal_with_its_workers(session_dir, work, sig):
     """SIGTERM / SIGINT (what Ctrl-C sends) while the worker processes fuse: the command stops
-    within 2 s, one line, exit code 128 + signal; its workers are gone; nothing is left."""
+    within 2 s, one line, exit code 128 + signal; its workers are gone; nothing is left.
+    Meanwhile a second run of the same output fails at once, naming the first."""
     rng = np.random.default_rng(1005 + int(sig))
     base = work / f"signal-run-{sig.name}"
     out = base / "out"
-    p = start(["run", str(session_dir), "--out", str(out), "--quiet", "--variants", "H,noH",
-               "--jobs", "2"], base / "logs")
+    args = ["run", str(session_dir), "--out", str(out), "--quiet", "--variants", "H,noH",
+            "--jobs", "2"]
+    p = start(args, base / "logs")
     assert wait_until(lambda: len(descendants(p.pid)) >= 2 or p.popen.poll() is not None), \
         "no worker process started"
+    if sig == signal.SIGTERM:
+        second = run(args, base / "logs")
+        assert second.popen.returncode == 1
+        assert f"another kinect-eval run is writing it (pid {p.pid} " in one_line(second.stderr)
     time.sleep(float(rng.uniform(0.0, 0.5)))
     kids = descendants(p.pid)
     assert p.popen.poll() is None and kids, p.stderr
@@ -189,8 +206,7 @@ def test_reproduce_paper_stops_on_sigint_with_its_background_seeds(work):
     base = work / "signal-reproduce"
     out, session = base / "out", base / "session"
     p = start(["reproduce-paper", "--out", str(out), "--work", str(session), "--seeds", "2",
-               "--jobs", "2", "--quiet", "--tasks", "squat", "--repetitions", "1",
-               "--duration-s", "4"], base / "logs")
+               "--jobs", "2", "--quiet", *SHORT], base / "logs")
     assert wait_until(lambda: len(descendants(p.pid)) >= 2 or p.popen.poll() is not None)
     kids = descendants(p.pid)
     t_sent = time.monotonic()

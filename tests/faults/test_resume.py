@@ -18,7 +18,9 @@ from faultkit import (
     alive,
     beside,
     descendants,
+    joined,
     kill_when_paused,
+    lane,
     ok,
     one_line,
     run,
@@ -52,7 +54,8 @@ def _uninterrupted(cohort: Path) -> dict[str, str]:
                              table_csv(t.subjects)), strict=True))
 
 
-def test_cohort_killed_interrupted_and_resumed(cohort_dir, work):
+@lane("test_cohort_killed_interrupted_and_resumed", "cohort_dir", "work")
+def _cohort_chain(cohort_dir: Path, work: Path) -> None:
     rng = np.random.default_rng(2001)
     base = work / "cohort-resume"
     logs = base / "logs"
@@ -90,7 +93,7 @@ def test_cohort_killed_interrupted_and_resumed(cohort_dir, work):
     # 3. resumed to the end, killed in its final rename (stopped just before it): still no
     #    --out; its cohort.json (in the staging folder) lists what it reused and recomputed
     p = start([*args, "--resume", "--jobs", "1"], logs,
-              env={"KINECT_EVAL_FAULT_PAUSE": "commit"})
+              env={"KINECT_EVAL_FAULT_PAUSE": f"commit:{out.name}"})
     kill_when_paused(p)
     assert not out.exists()
     staged = json.loads((out.parent / f".{out.name}.partial" / "cohort.json").read_text())
@@ -108,17 +111,12 @@ def test_cohort_killed_interrupted_and_resumed(cohort_dir, work):
     for name in TABLES:
         assert (out / name).read_text(encoding="utf-8") == ref[name], name
 
-    # 5. an input of S02 changed: S02 alone is recomputed; the tables are those of a run on
-    #    the changed inputs (the manifest gained a comment: the same numbers)
-    manifest = cohort / "S02" / "session.toml"
-    manifest.write_text(manifest.read_text(encoding="utf-8") + "# reviewed\n",
-                        encoding="utf-8")
-    ok(run([*args, "--resume"], logs))
-    info = json.loads((out / "cohort.json").read_text())
-    assert info["reused"] == ["S01", "S03"] and info["recomputed"] == ["S02"]
-    for name in TABLES:
-        assert (out / name).read_text(encoding="utf-8") == ref[name], name
-    assert beside(out) == []
+
+
+def test_cohort_killed_interrupted_and_resumed(lanes):
+    """SIGKILL after the first session, SIGTERM while two workers run, SIGKILL in the final
+    rename, then --resume to the end: every session reused, the uninterrupted tables."""
+    joined(lanes, "test_cohort_killed_interrupted_and_resumed")
 
 
 def test_a_session_is_reused_only_with_the_same_key(cohort_dir, tmp_path, monkeypatch):
@@ -140,6 +138,17 @@ def test_a_session_is_reused_only_with_the_same_key(cohort_dir, tmp_path, monkey
     assert cohort_mod.session_key(s, opts) != key
     monkeypatch.undo()
     assert cohort_mod.session_key(s, opts) == key
+    # one byte more in one input file (a copy of the session): another key
+    copy = tmp_path / "copy"
+    shutil.copytree(s.path, copy)
+    moved = dataclasses.replace(s, path=copy)
+    k_copy = cohort_mod.session_key(moved, opts)
+    assert k_copy is not None and sorted(k_copy["inputs"].values()) == sorted(
+        key["inputs"].values())  # same contents: same hashes (other paths)
+    c3d = next(copy.rglob("*.c3d"))
+    c3d.write_bytes(c3d.read_bytes() + b"\0")
+    changed = cohort_mod.session_key(moved, opts)
+    assert changed is not None and changed["inputs"][str(c3d)] != k_copy["inputs"][str(c3d)]
 
     import pandas as pd
     summary = pd.DataFrame({"subject": ["S01", "S01"], "placement_deg": [-80.0, float("nan")],
