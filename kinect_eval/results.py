@@ -86,6 +86,14 @@ class CameraEval:
     offset_info: dict[str, Any] = field(default_factory=dict)
     #: joint errors in both evaluation frames, {"body": (N, 15), "world": (N, 15)}
     joint_err_by_frame: dict[str, np.ndarray] = field(default_factory=dict)
+    #: ``(N,)`` the camera's frame times on the mocap clock (s)
+    time_s: np.ndarray | None = None
+    #: ``(N, A)`` joint angles (degrees, :data:`kinect_eval.evaluation.angles.ANGLES` order,
+    #: ERROR_DTYPE) of the camera's skeleton registered to the mocap (the world frame), and
+    #: their errors against the reference's at the same instants (every frame; Table 4 keeps
+    #: those Table 2 scores, :func:`kinect_eval.evaluation.angles.table2_frames`)
+    angles_deg: np.ndarray | None = None
+    angle_err_deg: np.ndarray | None = None
 
 
 @dataclass
@@ -117,6 +125,14 @@ class FusedEval:
     positions_m: np.ndarray | None = None
     reference_m: np.ndarray | None = None
     reference_names: tuple[str, ...] = ()
+    #: ``(N, A)`` joint angles of the fused skeleton in the mocap frame and their errors
+    #: against the reference (degrees, ERROR_DTYPE; set when it is scored in the world frame)
+    angles_deg: np.ndarray | None = None
+    angle_err_deg: np.ndarray | None = None
+    #: ``(N, n_angles)`` the filter state's joint angles (degrees, float32) with the model's
+    #: joint names, until written to the output folder (``fused/<stem>_angles.csv``)
+    model_angles_deg: np.ndarray | None = None
+    model_angle_names: tuple[str, ...] = ()
 
 
 @dataclass
@@ -132,6 +148,10 @@ class TrialResult:
     #: ``(N_mocap, 14)`` reference segment lengths (metres, SEGMENTS order, ERROR_DTYPE), for
     #: Fig. 4.
     reference_seg_len_m: np.ndarray | None = None
+    #: ``(N_mocap,)`` mocap times (s) and ``(N_mocap, A)`` the reference's joint angles
+    #: (degrees, ERROR_DTYPE), for the angle curves
+    reference_time_s: np.ndarray | None = None
+    reference_angles_deg: np.ndarray | None = None
 
 
 @dataclass
@@ -148,3 +168,7 @@ class RunResult:
     summary: dict[str, Any]
     parameters: dict[str, Any]
     out_dir: Path | None = None
+    #: Table 4, joint-angle errors (:func:`kinect_eval.evaluation.evaluate.build_tables`), and
+    #: per trial
+    table4: pd.DataFrame = field(default_factory=pd.DataFrame)
+    table4_by_trial: pd.DataFrame = field(default_factory=pd.DataFrame)

@@ -12,7 +12,8 @@ joints of the per-joint SDs (this reproduces the paper's totals from its per-joi
 Kinect 3 at 0°: the mean of the 15 per-joint means is 121 mm, as published).
 
 :func:`build_tables` turns a run's trial results into the tidy tables (Tables 2 and 3, the
-improvements, per-trial breakdowns, the long table of lengths behind Fig. 4), and
+improvements, per-trial breakdowns, the long table of lengths behind Fig. 4, and Table 4: the
+joint-angle errors of :mod:`kinect_eval.evaluation.angles` on the frames Table 2 uses), and
 :func:`by_task` pools per-trial cells by task with
 :func:`kinect_eval.evaluation.comparison.pool_stats`.
 """
@@ -25,15 +26,17 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from kinect_eval.evaluation.angles import ANGLES, angle_error_stats, table2_frames
 from kinect_eval.evaluation.comparison import pool_stats
 from kinect_eval.joints import RETAINED_JOINTS, SEGMENTS
 from kinect_eval.reference.bodyframe import to_body_frame
 from kinect_eval.results import CameraEval, FusedEval, TrialResult
 from kinect_eval.segments import segment_lengths
 
-__all__ = ["SEGMENT_NAMES", "build_tables", "by_task", "group_evaluations", "improvement_pct",
-           "joint_errors_m", "long_lengths", "segment_errors_m", "select",
-           "sensor_model_order", "summarise_columns", "total_row"]
+__all__ = ["SEGMENT_NAMES", "TABLE4_COLUMNS", "build_tables", "by_task", "group_evaluations",
+           "improvement_pct", "joint_errors_m", "long_lengths", "segment_errors_m", "select",
+           "sensor_model_order", "summarise_columns", "table4_by_task", "table4_errors_deg",
+           "total_row"]
 
 
 def select(positions_m: np.ndarray, names: Sequence[str], wanted: Sequence[str]) -> np.ndarray:
@@ -247,9 +250,78 @@ def build_tables(trials: Sequence[TrialResult]) -> dict[str, pd.DataFrame]:
     parts += [(model, variant, f.seg_len_m) for (model, variant), fs in fus.items() for f in fs]
     parts += [("mocap", "reference", t.reference_seg_len_m) for t in trials
               if t.reference_seg_len_m is not None]
+    t4: list[dict[str, Any]] = []
+    for (model, placement), cams in sorted(
+            raw.items(), key=lambda kv: (sensor_model_order(kv[0][0]), kv[0][1])):
+        t4 += _angle_rows(_raw_base(model, placement), cams)
+    for (model, variant), fs in sorted(fus.items(), key=lambda kv: sensor_model_order(kv[0][0])):
+        t4 += _angle_rows(_fused_base(model, variant), fs)
+    by4: list[dict[str, Any]] = []
+    for t in trials:
+        tb = {"trial": t.trial_id, "task": t.task}
+        for c in t.cameras:
+            by4 += _angle_rows({**tb, **_raw_base(c.sensor_model, c.placement_deg)}, [c])
+        for f in t.fused:
+            by4 += _angle_rows({**tb, **_fused_base(f.sensor_model, f.variant)}, [f])
     return {"table2": table2, "table3": table3, "improvements": improvements,
             "table2_by_trial": pd.DataFrame(by2), "table3_by_trial": pd.DataFrame(by3),
-            "lengths": long_lengths(parts)}
+            "lengths": long_lengths(parts),
+            "table4": pd.DataFrame(t4, columns=TABLE4_COLUMNS),
+            "table4_by_trial": pd.DataFrame(by4, columns=["trial", "task", *TABLE4_COLUMNS])}
+
+
+# --------------------------------------------------------------------------- Table 4
+
+#: Columns of Table 4 (joint-angle errors, degrees): per series and angle, the error
+#: ``skeleton − reference`` over the frames Table 2 scores: its mean (the bias), SD (over
+#: frames, ddof 0), RMSE, mean absolute value and the frames counted.
+TABLE4_COLUMNS = ["sensor_model", "source", "placement_deg", "variant", "angle", "mean_deg",
+                  "sd_deg", "rmse_deg", "mean_abs_deg", "n_frames"]
+
+
+def table4_errors_deg(ev: CameraEval | FusedEval) -> np.ndarray | None:
+    """``(N, A)`` joint-angle errors (degrees, float64, :data:`ANGLES` order) of one camera or
+    fused variant on the frames Table 2 uses (:func:`kinect_eval.evaluation.angles.
+    table2_frames` of its ``joint_err_m``, the run's frame), NaN on the others; None when the
+    evaluation has no angles."""
+    if ev.angle_err_deg is None:
+        return None
+    err = np.asarray(ev.angle_err_deg, dtype=float)
+    return np.where(table2_frames(ev.joint_err_m), err, np.nan)
+
+
+def _angle_rows(base: dict[str, Any], evals: Sequence[CameraEval | FusedEval]
+                ) -> list[dict[str, Any]]:
+    """Table 4 rows of ``evals`` pooled (one per angle); none when they have no angles."""
+    errs = [e for e in (table4_errors_deg(ev) for ev in evals) if e is not None]
+    if not errs:
+        return []
+    st = angle_error_stats(np.concatenate(errs))
+    return [{**base, "angle": a, "mean_deg": float(st["mean_deg"][k]),
+             "sd_deg": float(st["sd_deg"][k]), "rmse_deg": float(st["rmse_deg"][k]),
+             "mean_abs_deg": float(st["mean_abs_deg"][k]), "n_frames": int(st["n_frames"][k])}
+            for k, a in enumerate(ANGLES)]
+
+
+def table4_by_task(table4_by_trial: pd.DataFrame) -> pd.DataFrame:
+    """Table 4 per task, pooled from its per-trial cells weighted by their frame counts: the
+    mean and SD as :func:`by_task` pools them (law of total variance), the RMSE as the root of
+    the frame-weighted mean square, the mean absolute error frame-weighted."""
+    cols = ["task", *TABLE4_COLUMNS[:5]]
+    if table4_by_trial.empty:
+        return pd.DataFrame(columns=[*cols, *TABLE4_COLUMNS[5:]])
+    rows = []
+    for keys, g in table4_by_trial.groupby(cols, sort=False, dropna=False):
+        n = g["n_frames"].clip(lower=0).to_numpy(float)
+        mean, sd, total = pool_stats(zip(g["mean_deg"], g["sd_deg"], n, strict=True))
+        ok = (n > 0) & np.isfinite(g["rmse_deg"].to_numpy(float))
+        w = n[ok]
+        rmse = (float(np.sqrt(np.sum(w * g["rmse_deg"].to_numpy(float)[ok] ** 2) / w.sum()))
+                if w.sum() > 0 else np.nan)
+        mean_abs = (float(np.sum(w * g["mean_abs_deg"].to_numpy(float)[ok]) / w.sum())
+                    if w.sum() > 0 else np.nan)
+        rows.append((*keys, mean, sd, rmse, mean_abs, int(total)))
+    return pd.DataFrame(rows, columns=[*cols, *TABLE4_COLUMNS[5:]])
 
 
 def long_lengths(parts: Sequence[tuple[str, str, np.ndarray]]) -> pd.DataFrame:

@@ -438,6 +438,7 @@ def _result(ctx: RunContext, session: Session, trials: list[TrialResult], config
         improvements=tables["improvements"], table2_by_trial=tables["table2_by_trial"],
         table3_by_trial=tables["table3_by_trial"], lengths=tables["lengths"],
         trials=trials, summary=summary, parameters=parameters,
+        table4=tables["table4"], table4_by_trial=tables["table4_by_trial"],
     )
 
 

@@ -42,6 +42,7 @@ from kinect_eval.errors import (
     KinectEvalError,
     RunStageError,
 )
+from kinect_eval.evaluation.angles import angle_errors_deg, joint_angles
 from kinect_eval.evaluation.evaluate import (
     joint_errors_m,
     segment_errors_m,
@@ -143,6 +144,8 @@ class TrialPrep:
     timings_s: dict[str, float]
     #: ``(N_mocap, 14)`` reference segment lengths (metres, SEGMENTS order), for Fig. 4.
     reference_seg_len_m: np.ndarray | None = None
+    #: ``(N_mocap, A)`` the reference's joint angles (degrees, ERROR_DTYPE), for the curves
+    reference_angles_deg: np.ndarray | None = None
 
 
 class _Where:
@@ -448,22 +451,28 @@ def _prepare_trial(ctx: RunContext, trial_index: int, at: _Where) -> TrialPrep:
         names = list(ref.names)
         est = rec.canonical(names)
         rot, tr = to_mocap[sid]
+        est_world = apply_transform(est, rot, tr)
         # stored as float32 (ERROR_DTYPE): the statistics are accumulated in float64
         by_frame = {
             "body": joint_errors_m(est, names, ref_at.positions_m, ref_at.names,
                                    frame="body").astype(ERROR_DTYPE),
-            "world": joint_errors_m(apply_transform(est, rot, tr), names, ref_at.positions_m,
+            "world": joint_errors_m(est_world, names, ref_at.positions_m,
                                     ref_at.names, frame="world").astype(ERROR_DTYPE)}
         err = by_frame[opts.frame]
         lengths, seg_err = (a.astype(ERROR_DTYPE) for a in
                             segment_errors_m(est, names, ref_at.positions_m, ref_at.names))
-        del est, ref_at
+        # joint angles of the skeleton registered to the mocap (the trunk's inclination is
+        # against the mocap's vertical), scored against the reference at the same instants
+        angles, angle_err = (a.astype(ERROR_DTYPE) for a in angle_errors_deg(
+            est_world, names, ref_at.positions_m, ref_at.names))
+        del est, est_world, ref_at
         cams.append(CameraEval(
             sensor_id=sid, sensor_model=spec.model, placement_deg=float(spec.placement_deg),
             joint_err_m=err, seg_len_m=lengths, seg_err_m=seg_err, offset_s=off[0],
             offset_source=off[1], offset_quality=off[2], offset_trusted=off[3],
             n_frames=rec.n_frames, offset_info=loaded.clock_offsets[sid].as_dict(),
-            joint_err_by_frame=by_frame,
+            joint_err_by_frame=by_frame, time_s=np.asarray(rec.time_s, dtype=float) - off[0],
+            angles_deg=angles, angle_err_deg=angle_err,
         ))
     t = timed(timings, "raw", t)
 
@@ -512,6 +521,7 @@ def _prepare_trial(ctx: RunContext, trial_index: int, at: _Where) -> TrialPrep:
         timings_s=timings,
         reference_seg_len_m=np.stack([ref_len[sg] for sg in SEGMENTS],
                                      axis=1).astype(ERROR_DTYPE),
+        reference_angles_deg=joint_angles(ref.positions_m, ref.names).astype(ERROR_DTYPE),
     )
 
 
@@ -575,6 +585,10 @@ def _evaluate_fused(ctx: RunContext, trial_id: str, reference: JointCentres, fi:
     names = list(res.names)
     ref_at = resample(reference, res.time_s)
     pos = np.asarray(res.positions_m)
+    model = _model(ctx.protocol.fusion.side_lengths)
+    assert tuple(res.state_names) == model.state_names
+    # the filter state's joint angles (the model's own coordinates), for fused/*_angles.csv
+    model_angles = np.degrees(np.asarray(res.x)[:, model.angle_slice]).astype(np.float32)
     time_s = np.asarray(res.time_s)
     n_gated = int(res.n_gated)
     nis = res.nis_summary()
@@ -600,6 +614,7 @@ def _evaluate_fused(ctx: RunContext, trial_id: str, reference: JointCentres, fi:
         positions_m=pos.astype(np.float32),
         reference_m=np.asarray(ref_at.positions_m, dtype=np.float32),
         reference_names=tuple(ref_at.names),
+        model_angles_deg=model_angles, model_angle_names=tuple(model.angle_names),
     )
     del pos, ref_at
     if ctx.world_registration is None:  # one trial: nothing out of sample
@@ -615,15 +630,19 @@ def _score_world(ctx: RunContext, trial_id: str, fe: FusedEval, rotation: np.nda
     (``ctx.fused_dir``) or keep them (``positions_mocap_m``), drop the kept arrays."""
     assert fe.positions_m is not None and fe.reference_m is not None
     pos_mocap = apply_transform(fe.positions_m, rotation, translation_m)
-    world = joint_errors_m(pos_mocap, list(fe.names), fe.reference_m.astype(float),
+    ref = fe.reference_m.astype(float)
+    world = joint_errors_m(pos_mocap, list(fe.names), ref,
                            list(fe.reference_names), frame="world").astype(ERROR_DTYPE)
     fe.joint_err_by_frame["world"] = world
+    fe.angles_deg, fe.angle_err_deg = (a.astype(ERROR_DTYPE) for a in angle_errors_deg(
+        pos_mocap, fe.names, ref, fe.reference_names))
+    del ref
     fe.joint_err_m = fe.joint_err_by_frame[ctx.options.frame]
     fe.positions_m = fe.reference_m = None
     fe.positions_mocap_m = pos_mocap
     if ctx.fused_dir is not None:
         write_fused(Path(ctx.fused_dir), trial_id, fe)
-        fe.positions_mocap_m = None
+        fe.positions_mocap_m = fe.model_angles_deg = None
 
 
 def score_fused_world(ctx: RunContext, trials: Sequence[TrialResult]) -> None:
@@ -686,4 +705,6 @@ def assemble_trial(prep: TrialPrep, fused: Sequence[tuple[FusedEval, dict[str, f
         reference_notes=tuple(prep.reference.notes), cameras=prep.cameras,
         fused=[fe for fe, _ in fused], calibration=prep.calibration, timings_s=timings,
         reference_seg_len_m=prep.reference_seg_len_m,
+        reference_time_s=np.asarray(prep.reference.time_s, dtype=float),
+        reference_angles_deg=prep.reference_angles_deg,
     )

@@ -33,17 +33,21 @@ from kinect_eval.evaluation.comparison import (
 )
 from kinect_eval.evaluation.published import side_key
 from kinect_eval.io.atomic import atomic_path
-from kinect_eval.joints import RETAINED_JOINTS, SEGMENTS
+from kinect_eval.joints import RETAINED_JOINTS, SEGMENTS, SENSOR_MODELS
 
 __all__ = ["A4_LANDSCAPE", "FIG4_TITLE", "LENGTH_SD_CAPTION", "MODEL_HUES", "PAPER_COLOURS",
-           "TABLE2_CAPTION", "TABLE3_CAPTION", "conclusion_sentences", "figure4",
+           "TABLE2_CAPTION", "TABLE3_CAPTION", "TABLE4_CAPTION", "angle_curves_figure",
+           "angle_label", "conclusion_sentences", "figure4",
            "figure4_segment_lengths", "flatten_for_text", "header_label", "improvements_rows",
            "joint_error_bars", "joint_errors_figure", "overview_lines", "paper_table3_columns",
            "paper_table_pages", "robustness_rows", "series_colour", "swap_counts",
-           "write_report_pdf", "write_robustness_pdf"]
+           "table4_figures", "table4_pages", "write_angle_curves", "write_report_pdf",
+           "write_robustness_pdf"]
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
+
+    from kinect_eval.results import TrialResult
 
 A4_LANDSCAPE = (11.69, 8.27)
 #: The paper's Fig. 4 colours: (sensor model, series) -> colour.
@@ -815,6 +819,8 @@ def write_report_pdf(
     parameters: Mapping[str, Any],
     versions: Mapping[str, Any],
     lengths: pd.DataFrame | None = None,
+    table4: pd.DataFrame | None = None,
+    angle_figures: Sequence[Figure] = (),
 ) -> None:
     """One multi-page PDF, written atomically:
 
@@ -822,9 +828,12 @@ def write_report_pdf(
        :func:`conclusion_sentences`);
     2. Tables 2 and 3 laid out like the paper (and the segment-length SD over time when
        ``table3`` has ``length_sd_mm``), the improvements;
-    3. the figures as vector pages: Fig. 4 from ``lengths`` (segment-length samples) and the
-       joint errors from ``table2``; any ``figure_pngs`` follow as image pages;
-    4. the appendix: the raw run summary, the parameters, the versions.
+    3. Table 4 (joint-angle errors, one page per sensor model) when ``table4`` is given;
+    4. the figures as vector pages: Fig. 4 from ``lengths`` (segment-length samples) and the
+       joint errors from ``table2``, then ``angle_figures`` (the figures themselves, drawn
+       once by the caller: the angle curves of each trial); any ``figure_pngs`` follow as
+       image pages;
+    5. the appendix: the raw run summary, the parameters, the versions.
     """
     mpl = _mpl()
     from matplotlib.backends.backend_pdf import PdfPages
@@ -847,9 +856,12 @@ def write_report_pdf(
             paper_table_pages(tsd, [*SEGMENTS, "total"], title="Segment-length SD over time"),
             LENGTH_SD_CAPTION, "Segment")
     figs.append(_improvements_figure(improvements))
+    if table4 is not None and not table4.empty:
+        figs += table4_figures(table4)
     if lengths is not None:
         figs.append(figure4(lengths))
         figs.append(joint_errors_figure(table2))
+    figs += list(angle_figures)
     figs += [_image_figure(Path(p)) for p in figure_pngs]
     figs += _text_pages("Appendix A: run summary (raw)", flatten_for_text(dict(summary)))
     figs += _text_pages("Appendix B: parameters", flatten_for_text(dict(parameters)))
@@ -914,3 +926,161 @@ def write_robustness_pdf(path: str | Path, table: pd.DataFrame, *, title_lines: 
         with PdfPages(tmp, metadata=_PDF_META) as pdf:
             for fig in figs:
                 pdf.savefig(fig)
+
+
+# --------------------------------------------------------------------------- joint angles
+
+TABLE4_CAPTION = (
+    "Table 4: joint-angle error, skeleton angle − reference angle [degrees] over the frames "
+    "Table 2 scores (kinect_eval.evaluation.angles: joint-centre angles, not ISB joint "
+    "coordinate systems). Each cell: bias (mean error) ± SD over frames, and the RMSE below. "
+    "Bold: the smallest RMSE of each row among the fusion variants and the side cameras (the "
+    "facing camera 0° excluded)."
+)
+
+
+def angle_label(angle: str) -> str:
+    """``knee_flexion_r -> "Knee flexion R"``, ``trunk_inclination -> "Trunk inclination"``."""
+    parts = angle.split("_")
+    side = parts[-1] if parts[-1] in ("l", "r") else ""
+    words = " ".join(parts[:-1] if side else parts)
+    return words.capitalize() + (f" {side.upper()}" if side else "")
+
+
+def table4_pages(table4: pd.DataFrame
+                 ) -> list[tuple[str, list[list[str]], list[list[bool]], list[str]]]:
+    """The content of the Table 4 pages (pure, for tests): one page per sensor model, as
+    ``(title, body rows, bold mask, columns)``. A row is an angle
+    (:data:`kinect_eval.evaluation.angles.ANGLES` order), a column a raw placement or a fusion
+    variant (the paper's order); a cell ``"+1.2 ± 3.4\\nRMSE 3.6"`` (degrees, a negative bias
+    with a typeset minus ``−``) or ``–``. Bold:
+    the smallest RMSE of the row as displayed (one decimal), the facing camera excluded."""
+    from kinect_eval.evaluation.angles import ANGLES
+    from kinect_eval.evaluation.comparison import column_id
+
+    need = ("sensor_model", "source", "placement_deg", "variant", "angle", "mean_deg",
+            "sd_deg", "rmse_deg")
+    missing = [c for c in need if c not in table4.columns]
+    if missing:
+        raise KinectEvalError(f"Table 4 lacks column(s) {', '.join(missing)}")
+    cells: dict[str, dict[str, dict[str, tuple[float, float, float]]]] = {}
+    for r in table4.to_dict("records"):
+        col = column_id(str(r["source"]), r["placement_deg"], r["variant"])
+        cells.setdefault(str(r["sensor_model"]), {}).setdefault(col, {})[str(r["angle"])] = (
+            float(r["mean_deg"]), float(r["sd_deg"]), float(r["rmse_deg"]))
+    pages = []
+    for model in model_order(cells):
+        cols = ordered_columns(cells[model])
+        present = [a for a in ANGLES if any(a in cells[model][c] for c in cols)]
+        present += sorted({a for c in cols for a in cells[model][c]} - set(present))
+        body: list[list[str]] = []
+        mask: list[list[bool]] = []
+        for a in present:
+            vals = {c: cells[model][c][a][2] for c in cols if a in cells[model][c]}
+            best = best_columns(vals, exclude=FACING_COLUMNS, decimals=1)
+            text, bold = [angle_label(a)], [False]
+            for c in cols:
+                st = cells[model][c].get(a)
+                if st is None or not math.isfinite(st[0]):
+                    text.append("–")
+                else:
+                    sd = f" ± {st[1]:.1f}" if math.isfinite(st[1]) else ""
+                    bias = f"{st[0]:+.1f}".replace("-", "−")  # a typeset minus, as "+"
+                    text.append(f"{bias}{sd}\nRMSE {st[2]:.1f}")
+                bold.append(c in best)
+            body.append(text)
+            mask.append(bold)
+        pages.append((f"Table 4: joint-angle error: {MODEL_LABELS.get(model, model)}", body,
+                      mask, cols))
+    return pages
+
+
+def table4_figures(table4: pd.DataFrame) -> list[Figure]:
+    """The Table 4 pages of the report, one per sensor model, typeset like Table 2's."""
+    figs = []
+    for title, body, mask, cols in table4_pages(table4):
+        fig = _new_figure()
+        fig.text(0.03, 0.95, title, fontsize=13, weight="bold")
+        y = 0.91
+        for ln in _wrap(TABLE4_CAPTION, 170):
+            fig.text(0.03, y, ln, fontsize=8)
+            y -= 0.022
+        edges = _col_edges(len(cols), first=0.16)
+        header = [("Angle", 1)] + [(header_label(c), 1) for c in cols]
+        fs = 8.0 if len(cols) <= 8 else 7.0
+        _draw_grid(fig, top=y - 0.03, col_x=edges, header_rows=[header], body=body, bold=mask,
+                   fontsize=fs, row_h=min(0.075, (y - 0.08) / (len(body) + 2)))
+        figs.append(fig)
+    return figs
+
+
+def angle_curves_figure(trial: TrialResult, variant: str | None) -> Figure:
+    """One trial's joint angles over time [degrees], a panel per angle: the reference (mocap,
+    black), each side camera (the cameras the trial fused; solid, the sensor's raw colour,
+    lighter for the second) and the fusion ``variant`` of each sensor model (dashed, the
+    variant's colour). Times on the mocap clock."""
+    from kinect_eval.evaluation.angles import ANGLES
+    from kinect_eval.evaluation.comparison import column_id
+
+    fused_ids = {s for f in trial.fused for s in f.sensors}
+    cams = [c for c in trial.cameras if c.angles_deg is not None and c.time_s is not None
+            and (c.sensor_id in fused_ids if fused_ids else c.placement_deg != 0)]
+    rank = {m: i for i, m in enumerate(SENSOR_MODELS)}
+    cams.sort(key=lambda c: (rank.get(c.sensor_model, len(rank)), c.placement_deg))
+    fused = [f for f in trial.fused if f.variant == variant and f.angles_deg is not None]
+    series: list[tuple[str, np.ndarray, np.ndarray, dict[str, Any]]] = []
+    if trial.reference_angles_deg is not None and trial.reference_time_s is not None:
+        series.append(("reference (mocap)", trial.reference_time_s, trial.reference_angles_deg,
+                       {"color": "black", "lw": 1.1, "zorder": 3}))
+    for c in cams:
+        col = column_id("raw", c.placement_deg, "")
+        cols = [column_id("raw", x.placement_deg, "") for x in cams
+                if x.sensor_model == c.sensor_model]
+        assert c.time_s is not None and c.angles_deg is not None
+        series.append((f"{MODEL_LABELS.get(c.sensor_model, c.sensor_model)} "
+                       f"{column_label(col)} ({c.sensor_id})", c.time_s, c.angles_deg,
+                       {"color": _column_colour(c.sensor_model, col, cols), "lw": 0.7}))
+    for f in fused:
+        assert f.angles_deg is not None
+        series.append((f"{MODEL_LABELS.get(f.sensor_model, f.sensor_model)} "
+                       f"{column_label('fusion_' + f.variant)}", f.time_s, f.angles_deg,
+                       {"color": series_colour(f.sensor_model, f.variant), "lw": 1.1,
+                        "ls": "--", "zorder": 2}))
+    fig = _new_figure()
+    task = f" ({trial.task})" if trial.task and trial.task != trial.trial_id else ""
+    fig.suptitle(f"Joint angles over time, trial {trial.trial_id}{task}: the reference, the "
+                 f"side cameras and fusion {variant or '–'}", fontsize=12)
+    if not series:
+        fig.text(0.5, 0.5, "no joint angles", ha="center", va="center")
+        return fig
+    axes = fig.subplots(3, 3, sharex=True, squeeze=False).ravel()
+    for k, a in enumerate(ANGLES):
+        ax = axes[k]
+        for label, t, ang, style in series:
+            ax.plot(t, ang[:, k], label=label, **style)
+        ax.set_title(angle_label(a), fontsize=9)
+        ax.tick_params(labelsize=7)
+        ax.grid(linewidth=0.3)
+        if k % 3 == 0:
+            ax.set_ylabel("angle [°]", fontsize=8)
+        if k >= 6:
+            ax.set_xlabel("time [s] (mocap clock)", fontsize=8)
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 4), fontsize=7.5,
+               frameon=False)
+    fig.subplots_adjust(left=0.06, right=0.99, top=0.92, bottom=0.14, hspace=0.3, wspace=0.18)
+    return fig
+
+
+def write_angle_curves(trials: Sequence[TrialResult], variant: str | None,
+                       out_dir: str | Path) -> list[Figure]:
+    """Each trial's :func:`angle_curves_figure`, drawn once, written as
+    ``<out_dir>/<trial>_angles.pdf`` (vector) and ``.png``; returns the figures (for the
+    report, which prints the same ones)."""
+    out = Path(out_dir)
+    figs = []
+    for t in trials:
+        fig = angle_curves_figure(t, variant)
+        _save_pdf_png(fig, out / f"{t.trial_id}_angles.pdf", out / f"{t.trial_id}_angles.png")
+        figs.append(fig)
+    return figs

@@ -17,7 +17,9 @@ import numpy as np
 from kinect_eval import __version__
 from kinect_eval.evaluation.evaluate import (
     by_task,
+    table4_by_task,
 )
+from kinect_eval.io.atomic import atomic_path
 from kinect_eval.io.c3d import write_c3d
 from kinect_eval.io.machine import own_peak_rss_mb
 from kinect_eval.io.tables import write_joint_centres_csv
@@ -34,7 +36,7 @@ from kinect_eval.report.provenance import (
 from kinect_eval.results import FusedEval, Progress, RunResult
 from kinect_eval.session.manifest import Session
 
-__all__ = ["write_fused", "write_run_outputs"]
+__all__ = ["MODEL_ANGLE_PREFIX", "fused_angles_csv", "write_fused", "write_run_outputs"]
 
 
 def write_run_outputs(result: RunResult, session: Session, stage: Path, timings: dict[str, Any],
@@ -58,6 +60,9 @@ def write_run_outputs(result: RunResult, session: Session, stage: Path, timings:
         "table3_by_trial.csv": result.table3_by_trial,
         "table2_by_task.csv": by_task(result.table2_by_trial, "joint"),
         "table3_by_task.csv": by_task(result.table3_by_trial, "segment"),
+        "table4_joint_angles.csv": result.table4,
+        "table4_by_trial.csv": result.table4_by_trial,
+        "table4_by_task.csv": table4_by_task(result.table4_by_trial),
     }
     for name, df in csv.items():
         df.to_csv(stage / name, index=False, float_format="%.3f")
@@ -70,6 +75,11 @@ def write_run_outputs(result: RunResult, session: Session, stage: Path, timings:
     report.joint_error_bars(result.table2, stage / "joint_errors.pdf",
                             stage / "joint_errors.png")
     figs.append(stage / "joint_errors.png")
+    # the angle curves of each trial (the run's first variant fused), drawn once: their own
+    # files here, the same figures in the report
+    (stage / "figures").mkdir(exist_ok=True)
+    angle_figs = report.write_angle_curves(result.trials, _first_variant(result),
+                                           stage / "figures")
     t = timed(timings, "figures", t)
     step(2)
 
@@ -78,6 +88,7 @@ def write_run_outputs(result: RunResult, session: Session, stage: Path, timings:
         stage / "report.pdf", table2=result.table2, table3=result.table3,
         improvements=result.improvements, figure_pngs=(), summary=result.summary,
         parameters=result.parameters, versions=vers, lengths=result.lengths,
+        table4=result.table4, angle_figures=angle_figs,
     )
     t = timed(timings, "pdf", t)
     step(3)
@@ -104,14 +115,59 @@ def write_run_outputs(result: RunResult, session: Session, stage: Path, timings:
     step(4)
 
 
-def write_fused(fused_dir: Path, trial_id: str, f: FusedEval) -> None:
+def _first_variant(result: RunResult) -> str | None:
+    """The run's first fusion variant (the default run's ``H``, the paper's), or None."""
+    variants = (result.parameters.get("options") or {}).get("variants") or []
+    return str(variants[0]) if variants else None
 
+
+def write_fused(fused_dir: Path, trial_id: str, f: FusedEval) -> None:
+    """One fused variant's files in ``fused_dir``: ``<stem>.csv`` and ``<stem>.c3d`` (joint
+    centres, mocap frame) and ``<stem>_angles.csv`` (:func:`fused_angles_csv`, when the
+    angles are there), ``stem = <trial>_<sensor_model>_<variant>``."""
     assert f.positions_mocap_m is not None
     stem = f"{trial_id}_{f.sensor_model}_{f.variant}"
     centres = JointCentres(names=f.names, time_s=f.time_s, positions_m=f.positions_mocap_m,
                            frame="mocap", source=f"fusion {f.variant}")
     write_joint_centres_csv(fused_dir / f"{stem}.csv", centres)
     _write_fused_c3d(write_c3d, fused_dir / f"{stem}.c3d", f)
+    if f.angles_deg is not None:
+        with atomic_path(fused_dir / f"{stem}_angles.csv") as tmp:
+            tmp.write_text(fused_angles_csv(f), encoding="utf-8")
+
+
+#: prefix of the filter state's angle columns in ``fused/<stem>_angles.csv`` (the model
+#: names three of its coordinates as the joint-centre angles are named, e.g. knee_flexion_r)
+MODEL_ANGLE_PREFIX = "model_"
+
+
+def fused_angles_csv(f: FusedEval) -> str:
+    """The text of ``fused/<stem>_angles.csv``: one row per fused frame, ``time_s`` (mocap
+    clock, 6 decimals), the joint-centre angles of
+    :data:`kinect_eval.evaluation.angles.ANGLES` measured on the fused joint centres in the
+    mocap frame, then the filter state's joint angles as ``model_<model joint name>``
+    (degrees, 4 decimals; empty where undefined)."""
+    from kinect_eval.evaluation.angles import ANGLES
+
+    assert f.angles_deg is not None
+    n = int(np.asarray(f.time_s).shape[0])
+    parts = [np.asarray(f.time_s, dtype=float).reshape(n, 1),
+             np.asarray(f.angles_deg, dtype=float)]
+    cols = ["time_s", *ANGLES]
+    if f.model_angles_deg is not None:
+        parts.append(np.asarray(f.model_angles_deg, dtype=float))
+        cols += [MODEL_ANGLE_PREFIX + a for a in f.model_angle_names]
+    values = np.concatenate(parts, axis=1)
+    fmt = ["%.6f"] + ["%.4f"] * (values.shape[1] - 1)
+    row = ",".join(fmt)
+    lines = [",".join(cols)]
+    finite = np.isfinite(values).all(axis=1)
+    for i, r in enumerate(values.tolist()):
+        if finite[i]:
+            lines.append(row % tuple(r))
+        else:
+            lines.append(",".join("" if v != v else f % v for f, v in zip(fmt, r, strict=True)))
+    return "\n".join(lines) + "\n"
 
 
 def _write_fused_c3d(write_c3d: Any, path: Path, f: FusedEval) -> None:
