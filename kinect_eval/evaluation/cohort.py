@@ -1,7 +1,10 @@
 """A cohort's statistics over subjects, from each session's summary table: between-subject
 mean, SD and bootstrap CI, fused against each raw side camera (paired differences, Wilcoxon
 and paired t), segment lengths against the reference (Bland–Altman, ICC(2,1) and ICC(3,1));
-in :mod:`kinect_eval.evaluation.cohort_stats`' terms. The sessions are run by
+in :mod:`kinect_eval.evaluation.cohort_stats`' terms. The joint angles
+(:mod:`kinect_eval.evaluation.angles`, quantity ``joint_angle_error``) get the same three:
+the between-subject bias and RMSE, fused against raw on each subject's RMSE, and each
+subject's mean angle against the reference's on the same frames. The sessions are run by
 :mod:`kinect_eval.pipeline.cohort`."""
 
 from __future__ import annotations
@@ -25,7 +28,8 @@ from kinect_eval.evaluation.cohort_stats import (
 from kinect_eval.joints import RETAINED_JOINTS, SEGMENTS
 from kinect_eval.session.cohort import Cohort
 
-__all__ = ["REFERENCE", "SERIES_KEYS", "STATS_COLUMNS", "CohortResult", "CohortTables",
+__all__ = ["ANGLE_QUANTITY", "REFERENCE", "SERIES_KEYS", "STATS_COLUMNS", "CohortResult",
+           "CohortTables",
            "SessionOutcome", "aggregate", "series_label", "subject_summary"]
 
 #: columns identifying a series (one camera placement, or one fusion variant, or the mocap)
@@ -53,6 +57,8 @@ class CohortTables:
     table3: pd.DataFrame
     stats: pd.DataFrame
     subjects: pd.DataFrame  # the per-subject summaries, concatenated
+    #: joint-angle errors over subjects, per series and angle (:func:`aggregate`)
+    table4: pd.DataFrame = field(default_factory=pd.DataFrame)
 
 
 @dataclass
@@ -106,7 +112,10 @@ def subject_summary(subject: str, trials: Sequence[Any]) -> pd.DataFrame:
     ``reference`` for segment lengths) and per joint or segment, over all frames of all
     trials: ``mean_mm``, ``sd_mm`` (over frames), ``rmse_mm``, ``n_frames``. Quantities:
     ``joint_error`` and ``segment_error`` (with a ``total`` row as the paper's: mean of the
-    per-item means and SDs; its RMSE over all items' frames) and ``segment_length``.
+    per-item means and SDs; its RMSE over all items' frames) and ``segment_length``; and
+    ``joint_angle_error`` per angle (degrees, :func:`_angle_summary_rows`: ``mean_deg``,
+    ``sd_deg``, ``rmse_deg``, ``mean_abs_deg``, ``mean_angle_deg``, ``reference_angle_deg``,
+    ``n_frames``; the ``_mm`` columns empty there, as the ``_deg`` ones on the other rows).
     """
     from kinect_eval.evaluation.evaluate import group_evaluations, sensor_model_order
 
@@ -134,7 +143,40 @@ def subject_summary(subject: str, trials: Sequence[Any]) -> pd.DataFrame:
         base = {"sensor_model": "mocap", "source": "reference", "placement_deg": np.nan,
                 "variant": ""}
         rows += _summary_rows(subject, base, "segment_length", np.concatenate(ref), segs)
+    for base, evals in groups:
+        rows += _angle_summary_rows(subject, base, evals)
     return pd.DataFrame(rows)
+
+
+def _angle_summary_rows(subject: str, base: dict[str, Any], evals: Sequence[Any]
+                        ) -> list[dict[str, Any]]:
+    """One series' ``joint_angle_error`` rows: per angle, over the frames Table 4 scores
+    (:func:`kinect_eval.evaluation.evaluate.table4_errors_deg`), the error's ``mean_deg``
+    (bias), ``sd_deg``, ``rmse_deg``, ``mean_abs_deg``, and the mean angle of the series
+    (``mean_angle_deg``) and of the reference on the same frames (``reference_angle_deg``)."""
+    from kinect_eval.evaluation.angles import ANGLES, angle_error_stats
+    from kinect_eval.evaluation.evaluate import table4_errors_deg
+
+    errs, angles = [], []
+    for ev in evals:
+        e = table4_errors_deg(ev)
+        if e is None:
+            continue
+        errs.append(e)
+        ang = np.nan if ev.angles_deg is None else np.asarray(ev.angles_deg, dtype=float)
+        angles.append(np.where(np.isfinite(e), ang, np.nan))
+    if not errs:
+        return []
+    err, ang = np.concatenate(errs), np.concatenate(angles)
+    st = angle_error_stats(err)
+    mean_angle = angle_error_stats(ang)["mean_deg"]
+    return [{"subject": subject, **base, "quantity": "joint_angle_error", "item": a,
+             "mean_deg": float(st["mean_deg"][k]), "sd_deg": float(st["sd_deg"][k]),
+             "rmse_deg": float(st["rmse_deg"][k]), "mean_abs_deg": float(st["mean_abs_deg"][k]),
+             "mean_angle_deg": float(mean_angle[k]),
+             "reference_angle_deg": float(mean_angle[k] - st["mean_deg"][k]),
+             "n_frames": int(st["n_frames"][k])}
+            for k, a in enumerate(ANGLES)]
 
 
 def _rng(seed: int, key: str) -> np.random.Generator:
@@ -157,10 +199,16 @@ def _item_order(quantity: str) -> list[str]:
     return [*RETAINED_JOINTS, "total"] if quantity == "joint_error" else [*SEGMENTS, "total"]
 
 
+#: the per-subject columns a :class:`_Cube` indexes (those the subjects' table has)
+_CUBE_COLUMNS = ("mean_mm", "sd_mm", "rmse_mm", "mean_deg", "sd_deg", "rmse_deg",
+                 "mean_abs_deg", "mean_angle_deg", "reference_angle_deg")
+
+
 class _Cube:
     """The subjects' table indexed once: per (quantity, series label, item), the per-subject
-    ``mean_mm``, ``sd_mm`` and ``rmse_mm`` as arrays in the order of ``ids`` (NaN where a
-    subject has no value); the series of each quantity in order of first appearance."""
+    values (``mean_mm``, ``sd_mm``, ``rmse_mm``; for the angles the ``_deg`` columns,
+    :data:`_CUBE_COLUMNS`) as arrays in the order of ``ids`` (NaN where a subject has no
+    value); the series of each quantity in order of first appearance."""
 
     def __init__(self, subjects: pd.DataFrame, ids: Sequence[str]) -> None:
         self.ids = list(ids)
@@ -175,10 +223,11 @@ class _Cube:
             self.meta[str(rec["_series"])] = {k: rec[k] for k in SERIES_KEYS}
         self.cells: dict[tuple[str, str, str], dict[str, np.ndarray]] = {}
         pos = {sid: i for i, sid in enumerate(self.ids)}
+        value_cols = [c for c in _CUBE_COLUMNS if c in df.columns]
         for (q, ser, item), g in df.groupby(["quantity", "_series", "item"], sort=False):
             idx = np.array([pos[x] for x in g["subject"]], dtype=int)
             cell = {}
-            for col in ("mean_mm", "sd_mm", "rmse_mm"):
+            for col in value_cols:
                 v = np.full(len(self.ids), np.nan)
                 v[idx] = g[col].to_numpy(float)
                 cell[col] = v
@@ -343,9 +392,129 @@ def aggregate(cohort: Cohort, outcomes: Sequence[SessionOutcome],
             ref_len.append(float(np.nanmean(rc["mean_mm"])) if rc is not None else np.nan)
         table3["mean_length_mm"] = mean_len
         table3["reference_length_mm"] = ref_len
-    stats_rows = s2 + s3 + _paired_rows(cohort, cube, places) + _agreement_rows(cube)
+    t4, s4 = _angle_between_rows(cohort, cube)
+    stats_rows = (s2 + s3 + _paired_rows(cohort, cube, places) + _agreement_rows(cube) + s4
+                  + _angle_paired_rows(cohort, cube, places) + _angle_agreement_rows(cube))
     stats_df = pd.DataFrame(stats_rows).reindex(columns=STATS_COLUMNS)
     return CohortTables(table2=pd.DataFrame(t2), table3=table3, stats=stats_df,
-                        subjects=subjects)
+                        subjects=subjects, table4=pd.DataFrame(t4))
+
+
+# --------------------------------------------------------------------------- joint angles
+
+ANGLE_QUANTITY = "joint_angle_error"
+
+
+def _angle_items(cube: _Cube, series: str) -> list[str]:
+    from kinect_eval.evaluation.angles import ANGLES
+
+    return [a for a in ANGLES if cube.get(ANGLE_QUANTITY, series, a) is not None]
+
+
+def _angle_between_rows(cohort: Cohort, cube: _Cube
+                        ) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """Per series and angle over subjects: the bias (mean of the per-subject mean errors)
+    with its bootstrap CI, its between-subject SD, the within-subject SD (mean of the
+    per-subject SDs), the RMSE (mean of the per-subject RMSEs) with its CI; as cohort table
+    rows and tidy statistic rows."""
+    table: list[dict[str, Any]] = []
+    tidy: list[dict[str, Any]] = []
+    for ser in cube.series.get(ANGLE_QUANTITY, []):
+        meta = cube.meta[ser]
+        for item in _angle_items(cube, ser):
+            cell = cube.get(ANGLE_QUANTITY, ser, item)
+            assert cell is not None
+            bias, rmses = cell["mean_deg"], cell["rmse_deg"]
+            n = int(np.isfinite(bias).sum())
+            key = f"{ANGLE_QUANTITY}|{ser}|{item}"
+            ci = [bootstrap_ci(v, _rng(cohort.seed, key + tag), n_resamples=cohort.n_bootstrap,
+                               confidence=cohort.confidence)
+                  for v, tag in ((bias, "|mean"), (rmses, "|rmse"))]
+            mean = float(np.nanmean(bias)) if n else np.nan
+            sd = float(np.nanstd(bias, ddof=1)) if n > 1 else np.nan
+            wsd = (float(np.nanmean(cell["sd_deg"])) if np.isfinite(cell["sd_deg"]).any()
+                   else np.nan)
+            rm = float(np.nanmean(rmses)) if np.isfinite(rmses).any() else np.nan
+            table.append({**meta, "angle": item, "n_subjects": n, "mean_deg": mean,
+                          "between_sd_deg": sd, "ci_low_deg": ci[0][0], "ci_high_deg": ci[0][1],
+                          "within_sd_deg": wsd, "rmse_deg": rm, "rmse_ci_low_deg": ci[1][0],
+                          "rmse_ci_high_deg": ci[1][1]})
+            common = {"analysis": "between_subjects", "quantity": ANGLE_QUANTITY, **meta,
+                      "versus": "", "item": item, "n_subjects": n}
+            tidy += [
+                {**common, "statistic": "mean_deg", "value": mean, "ci_low": ci[0][0],
+                 "ci_high": ci[0][1]},
+                {**common, "statistic": "between_sd_deg", "value": sd},
+                {**common, "statistic": "within_sd_deg", "value": wsd},
+                {**common, "statistic": "rmse_deg", "value": rm, "ci_low": ci[1][0],
+                 "ci_high": ci[1][1]},
+            ]
+    return table, tidy
+
+
+def _angle_paired_rows(cohort: Cohort, cube: _Cube, fused_placements: Mapping[str, set[float]]
+                       ) -> list[dict[str, Any]]:
+    """Each fusion variant against each raw camera of its sensor model at a fused placement,
+    per angle, on each subject's RMSE (fused minus raw: negative, the fusion is closer to the
+    reference; a bias difference would not say which is better)."""
+    out: list[dict[str, Any]] = []
+    series = cube.series.get(ANGLE_QUANTITY, [])
+    for fser in series:
+        fmeta = cube.meta[fser]
+        if fmeta["source"] != "fusion":
+            continue
+        model = str(fmeta["sensor_model"])
+        for rser in series:
+            rmeta = cube.meta[rser]
+            if (rmeta["source"] != "raw" or rmeta["sensor_model"] != model
+                    or float(rmeta["placement_deg"]) not in fused_placements.get(model, set())):
+                continue
+            for item in _angle_items(cube, fser):
+                fc, rc = cube.get(ANGLE_QUANTITY, fser, item), cube.get(ANGLE_QUANTITY, rser, item)
+                if fc is None or rc is None:
+                    continue
+                pc = paired_comparison(fc["rmse_deg"], rc["rmse_deg"],
+                                       _rng(cohort.seed, f"paired|{ANGLE_QUANTITY}|{fser}|"
+                                                         f"{rser}|{item}"),
+                                       n_resamples=cohort.n_bootstrap,
+                                       confidence=cohort.confidence)
+                common = {"analysis": "fused_minus_raw", "quantity": ANGLE_QUANTITY, **fmeta,
+                          "versus": rser, "item": item, "n_subjects": pc.n_subjects}
+                out += [
+                    {**common, "statistic": "rmse_diff_deg", "value": pc.mean_diff,
+                     "ci_low": pc.ci_low, "ci_high": pc.ci_high},
+                    {**common, "statistic": "sd_diff_deg", "value": pc.sd_diff},
+                    {**common, "statistic": "wilcoxon_W", "value": pc.wilcoxon_statistic},
+                    {**common, "statistic": "wilcoxon_p", "value": pc.wilcoxon_p},
+                    {**common, "statistic": "paired_t", "value": pc.t_statistic},
+                    {**common, "statistic": "paired_t_p", "value": pc.t_p},
+                ]
+    return out
+
+
+def _angle_agreement_rows(cube: _Cube) -> list[dict[str, Any]]:
+    """Each camera's and fusion variant's per-subject mean angle against the reference's mean
+    on the same frames, per angle over subjects: Bland–Altman and ICC (quantity
+    ``joint_angle``)."""
+    out: list[dict[str, Any]] = []
+    for ser in cube.series.get(ANGLE_QUANTITY, []):
+        meta = cube.meta[ser]
+        for item in _angle_items(cube, ser):
+            cell = cube.get(ANGLE_QUANTITY, ser, item)
+            assert cell is not None
+            a, b = cell["mean_angle_deg"], cell["reference_angle_deg"]
+            ba = bland_altman(a, b)
+            ic = icc(np.column_stack([a, b]))
+            common = {"analysis": "agreement_with_reference", "quantity": "joint_angle",
+                      **meta, "versus": REFERENCE, "item": item, "n_subjects": ba.n_subjects}
+            out += [
+                {**common, "statistic": "ba_bias_deg", "value": ba.bias},
+                {**common, "statistic": "ba_sd_deg", "value": ba.sd},
+                {**common, "statistic": "ba_loa_low_deg", "value": ba.loa_low},
+                {**common, "statistic": "ba_loa_high_deg", "value": ba.loa_high},
+                {**common, "statistic": "icc2_1", "value": ic["icc2_1"]},
+                {**common, "statistic": "icc3_1", "value": ic["icc3_1"]},
+            ]
+    return out
 
 

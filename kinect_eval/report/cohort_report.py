@@ -240,7 +240,8 @@ def _paired_lines(stats: pd.DataFrame) -> list[str]:
 
 
 def _agreement_lines(stats: pd.DataFrame) -> list[str]:
-    a = stats[stats["analysis"] == "agreement_with_reference"]
+    a = stats[(stats["analysis"] == "agreement_with_reference")
+              & (stats["quantity"] == "segment_length")]  # the angles' are in degrees
     if a.empty:
         return ["(no segment lengths)"]
     head = (f"{'series':38s} {'segment':16s} {'n':>3s} {'bias':>7s} {'LoA':>17s} "
