@@ -141,7 +141,8 @@ def test_jobs_1_gives_the_same_tables_and_progress_lines(session, run1, tmp_path
     res = CliRunner().invoke(cli, ["run", str(session), "--out", str(out), "--jobs", "1"])
     assert res.exit_code == 0, res.output
     for name in ("table2_joint_errors.csv", "table3_segment_lengths.csv", "improvements.csv",
-                 "table2_by_trial.csv", "table3_by_trial.csv"):
+                 "table2_by_trial.csv", "table3_by_trial.csv", "table4_joint_angles.csv",
+                 "table4_by_trial.csv", "table4_by_task.csv"):
         assert (out / name).read_bytes() == (run1 / name).read_bytes(), name
     fused = sorted(p.name for p in (out / "fused").iterdir())
     assert fused == sorted(p.name for p in (run1 / "fused").iterdir())
@@ -338,3 +339,45 @@ def test_fused_cameras_are_calibrated_once_from_every_trial(run1, session):
                 calibrate_skeletons(ra, rb, time_offset_b_s=off).rotation.T @ r_true))
         assert pooled is not None
         assert rotation_angle(pooled[b][0].T @ r_true) <= max(alone)
+
+
+def test_joint_angle_outputs(run1):
+    """Table 4 and its breakdowns, the angle curves, the fused angles (the joint-centre angles
+    of the fused joint centres as written, and the filter state's own angles)."""
+    from kinect_eval.evaluation.angles import ANGLES, joint_angles
+    from kinect_eval.fusion.engine import load_model
+
+    cols = ["sensor_model", "source", "placement_deg", "variant", "angle", "mean_deg",
+            "sd_deg", "rmse_deg", "mean_abs_deg", "n_frames"]
+    t4 = pd.read_csv(run1 / "table4_joint_angles.csv")
+    assert list(t4.columns) == cols
+    assert set(t4["angle"]) == set(ANGLES) and set(t4["source"]) == {"raw", "fusion"}
+    assert (t4["n_frames"] > 0).all() and (t4["rmse_deg"] >= t4["mean_abs_deg"]).all()
+    np.testing.assert_allclose(t4["rmse_deg"] ** 2, t4["mean_deg"] ** 2 + t4["sd_deg"] ** 2,
+                               rtol=1e-3, atol=2e-3)  # 3 decimals in the CSV
+    assert list(pd.read_csv(run1 / "table4_by_trial.csv").columns) == ["trial", "task", *cols]
+    by_task = pd.read_csv(run1 / "table4_by_task.csv")
+    assert list(by_task.columns) == ["task", *cols] and set(by_task["task"]) == set(TASKS)
+    for task in TASKS:
+        for ext in ("pdf", "png"):
+            assert (run1 / "figures" / f"{task}_angles.{ext}").stat().st_size > 10_000
+    model = load_model()
+    for path in sorted((run1 / "fused").glob("*_angles.csv")):
+        ang = pd.read_csv(path)
+        centres = read_joint_centres_csv(path.with_name(path.name.replace("_angles.csv", ".csv")))
+        assert list(ang.columns) == ["time_s", *ANGLES,
+                                     *(f"model_{a}" for a in model.angle_names)]
+        np.testing.assert_allclose(ang["time_s"], centres.time_s, atol=1e-6)
+        again = joint_angles(centres.positions_m, centres.names)  # from the written centres
+        np.testing.assert_allclose(ang[list(ANGLES)].to_numpy(), again, atol=2e-3,
+                                   err_msg=path.name)
+        # the model's knee and elbow are hinges between straight segments: the joint-centre
+        # flexion is the size of the state's angle
+        for a in ("knee_flexion_r", "knee_flexion_l", "elbow_flexion_r", "elbow_flexion_l"):
+            np.testing.assert_allclose(ang[a], ang[f"model_{a}"].abs(), atol=2e-3,
+                                       err_msg=f"{path.name} {a}")
+    pypdf = pytest.importorskip("pypdf")
+    text = "".join(p.extract_text() for p in pypdf.PdfReader(str(run1 / "report.pdf")).pages)
+    assert "Table 4: joint-angle error: Kinect 2" in text
+    assert "Table 4: joint-angle error: Kinect 3 (Azure)" in text
+    assert "Joint angles over time, trial squat" in text and "Knee flexion R" in text

@@ -91,3 +91,49 @@ def test_fused_skeletons_are_scored_with_the_other_trials_fused_registration(tmp
         assert fe.joint_err_by_frame["world"].mean() > 1e-3  # not its own (exact) transform
         assert fe.positions_m is None and fe.reference_m is None  # released
         assert fe.positions_mocap_m is not None  # no output folder: kept, mocap frame
+
+
+def test_fused_angles_are_scored_in_the_out_of_sample_world_frame(tmp_path) -> None:
+    """The fused skeleton's trunk inclination is measured after its out-of-sample
+    registration to the mocap (the other trials' mean transform), against the mocap's +Z;
+    its errors are that angle minus the reference's, both computed again here."""
+    rng = np.random.default_rng(9)
+    names = ["spine_base", *RETAINED_JOINTS]
+    poses = [(Rotation.from_rotvec(v).as_matrix(), np.array([x, 0.1, 0.9]))  # tilted apart
+             for v, x in (([0.1, -0.2, 0.5], 1.0), ([0.2, -0.1, 0.58], 1.03),
+                          ([0.0, -0.3, 0.44], 0.98))]
+    made = []
+    for rot, t in poses:
+        ref = rng.normal(scale=[0.3, 0.2, 0.6], size=(1, len(names), 3)) + rng.normal(
+            scale=0.05, size=(40, len(names), 3))
+        pos = (ref - t) @ rot
+        reg = register_centres(pos, names, ref, names)
+        zeros = np.zeros((40, len(RETAINED_JOINTS)))
+        made.append((FusedEval(
+            sensor_model="kinect2", variant="H", sensors=("a", "b"), joint_err_m=zeros,
+            seg_len_m=zeros, seg_err_m=zeros, time_s=np.arange(40) / 30.0, names=tuple(names),
+            positions_mocap_m=None, n_gated=0, joint_err_by_frame={"body": zeros},
+            own_registration=(reg.rotation, reg.translation_m, float(reg.points_used)),
+            positions_m=pos.astype(np.float32), reference_m=ref.astype(np.float32),
+            reference_names=tuple(names)), pos, ref))
+    trials = [TrialResult(trial_id=f"t{k}", task="squat", n_mocap_frames=40,
+                          reference_notes=(), cameras=[], fused=[fe], calibration={})
+              for k, (fe, _, _) in enumerate(made)]
+    ctx = RunContext(session_dir=str(tmp_path), options=RunOptions(), world_registration={},
+                     protocol=load_protocol("colombel2020"), max_offset_s=1.0)
+    score_fused_world(ctx, trials)
+
+    def inclination(p: np.ndarray) -> np.ndarray:
+        v = p[:, names.index("neck")] - p[:, names.index("spine_base")]
+        return np.degrees(np.arccos(v[:, 2] / np.linalg.norm(v, axis=1)))
+
+    ref32 = [r.astype(np.float32).astype(float) for _, _, r in made]
+    for k, (fe, pos, _) in enumerate(made):
+        rot, t = mean_transform([made[o][0].own_registration for o in range(3)  # type: ignore
+                                 if o != k])
+        world = pos.astype(np.float32).astype(float) @ rot.T + t
+        assert fe.angles_deg is not None and fe.angle_err_deg is not None
+        np.testing.assert_allclose(fe.angles_deg[:, 0], inclination(world), atol=1e-3)
+        np.testing.assert_allclose(fe.angle_err_deg[:, 0],
+                                   inclination(world) - inclination(ref32[k]), atol=1e-3)
+        assert np.abs(fe.angle_err_deg[:, 0]).mean() > 0.05  # not its own (exact) transform
