@@ -305,23 +305,39 @@ def _angle_rows(base: dict[str, Any], evals: Sequence[CameraEval | FusedEval]
 
 def table4_by_task(table4_by_trial: pd.DataFrame) -> pd.DataFrame:
     """Table 4 per task, pooled from its per-trial cells weighted by their frame counts: the
-    mean and SD as :func:`by_task` pools them (law of total variance), the RMSE as the root of
-    the frame-weighted mean square, the mean absolute error frame-weighted."""
+    mean and SD as :func:`by_task` pools them (frame-weighted mean, SD by the law of total
+    variance), the RMSE as the root of the frame-weighted mean square, the mean absolute error
+    frame-weighted; cells without frames are left out. Vectorised over the groups."""
     cols = ["task", *TABLE4_COLUMNS[:5]]
+    out_cols = [*cols, *TABLE4_COLUMNS[5:]]
     if table4_by_trial.empty:
-        return pd.DataFrame(columns=[*cols, *TABLE4_COLUMNS[5:]])
-    rows = []
-    for keys, g in table4_by_trial.groupby(cols, sort=False, dropna=False):
-        n = g["n_frames"].clip(lower=0).to_numpy(float)
-        mean, sd, total = pool_stats(zip(g["mean_deg"], g["sd_deg"], n, strict=True))
-        ok = (n > 0) & np.isfinite(g["rmse_deg"].to_numpy(float))
-        w = n[ok]
-        rmse = (float(np.sqrt(np.sum(w * g["rmse_deg"].to_numpy(float)[ok] ** 2) / w.sum()))
-                if w.sum() > 0 else np.nan)
-        mean_abs = (float(np.sum(w * g["mean_abs_deg"].to_numpy(float)[ok]) / w.sum())
-                    if w.sum() > 0 else np.nan)
-        rows.append((*keys, mean, sd, rmse, mean_abs, int(total)))
-    return pd.DataFrame(rows, columns=[*cols, *TABLE4_COLUMNS[5:]])
+        return pd.DataFrame(columns=out_cols)
+    df = table4_by_trial
+    gid = df.groupby(cols, sort=False, dropna=False).ngroup().to_numpy()
+    k = int(gid.max()) + 1
+    m, sd, rmse, mabs = (df[c].to_numpy(float) for c in
+                         ("mean_deg", "sd_deg", "rmse_deg", "mean_abs_deg"))
+    n = df["n_frames"].to_numpy(float).clip(min=0)
+    w = np.where((n > 0) & np.isfinite(m) & np.isfinite(sd), n, 0.0)
+
+    def wsum(v: np.ndarray, weights: np.ndarray) -> np.ndarray:
+        return np.bincount(gid, np.where(weights > 0, weights * v, 0.0), minlength=k)
+
+    tw = np.bincount(gid, w, minlength=k)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = wsum(m, w) / tw
+        second = wsum(sd * sd + m * m, w) / tw
+        pooled_sd = np.sqrt(np.maximum(second - mean * mean, 0.0))
+        wr = np.where((n > 0) & np.isfinite(rmse), n, 0.0)
+        pooled_rmse = np.sqrt(wsum(rmse * rmse, wr) / np.bincount(gid, wr, minlength=k))
+        wa = np.where((n > 0) & np.isfinite(mabs), n, 0.0)
+        pooled_abs = wsum(mabs, wa) / np.bincount(gid, wa, minlength=k)
+    first = np.unique(gid, return_index=True)[1]
+    out = df.iloc[first][cols].reset_index(drop=True)
+    out["mean_deg"], out["sd_deg"] = mean, np.where(tw > 0, pooled_sd, np.nan)
+    out["rmse_deg"], out["mean_abs_deg"] = pooled_rmse, pooled_abs
+    out["n_frames"] = tw.astype(int)
+    return out[out_cols]
 
 
 def long_lengths(parts: Sequence[tuple[str, str, np.ndarray]]) -> pd.DataFrame:

@@ -41,7 +41,8 @@ __all__ = ["A4_LANDSCAPE", "FIG4_TITLE", "LENGTH_SD_CAPTION", "MODEL_HUES", "PAP
            "figure4_segment_lengths", "flatten_for_text", "header_label", "improvements_rows",
            "joint_error_bars", "joint_errors_figure", "overview_lines", "paper_table3_columns",
            "paper_table_pages", "robustness_rows", "series_colour", "swap_counts",
-           "table4_figures", "table4_pages", "write_angle_curves", "write_report_pdf",
+           "save_angle_curves", "table4_figures", "table4_pages", "write_angle_curves",
+           "write_report_pdf",
            "write_robustness_pdf"]
 
 if TYPE_CHECKING:
@@ -1053,18 +1054,30 @@ def angle_curves_figure(trial: TrialResult, variant: str | None) -> Figure:
     if not series:
         fig.text(0.5, 0.5, "no joint angles", ha="center", va="center")
         return fig
-    axes = fig.subplots(3, 3, sharex=True, squeeze=False).ravel()
+    from matplotlib.ticker import MaxNLocator
+
+    axes = fig.subplots(3, 3, squeeze=False).ravel()
+    t_lo = min(float(np.nanmin(t)) for _, t, _, _ in series if np.size(t))
+    t_hi = max(float(np.nanmax(t)) for _, t, _, _ in series if np.size(t))
+    t_ticks = [v for v in MaxNLocator(7).tick_values(t_lo, t_hi) if t_lo <= v <= t_hi]
     for k, a in enumerate(ANGLES):
         ax = axes[k]
         for label, t, ang, style in series:
             ax.plot(t, ang[:, k], label=label, **style)
-        ax.set_title(angle_label(a), fontsize=9)
-        ax.tick_params(labelsize=7)
-        ax.grid(linewidth=0.3)
+        ax.set_xlim(t_lo, t_hi)
+        lo, hi = ax.get_ylim()
+        _light_ticks(ax, [v for v in MaxNLocator(4).tick_values(lo, hi) if lo <= v <= hi],
+                     t_ticks, x_labels=k >= 6)
+        title = ax.text(0.5, 1.02, angle_label(a), transform=ax.transAxes, fontsize=9,
+                        ha="center", va="bottom")
+        if hasattr(title, "set_fontfeatures"):  # matplotlib >= 3.11: no "fl" ligature, which
+            title.set_fontfeatures(["-liga"])   # makes the PDF embed a second font subset
         if k % 3 == 0:
-            ax.set_ylabel("angle [°]", fontsize=8)
+            ax.text(-0.11, 0.5, "angle [°]", transform=ax.transAxes, fontsize=8, rotation=90,
+                    ha="center", va="center")
         if k >= 6:
-            ax.set_xlabel("time [s] (mocap clock)", fontsize=8)
+            ax.text(0.5, -0.15, "time [s] (mocap clock)", transform=ax.transAxes, fontsize=8,
+                    ha="center", va="top")
     handles, labels = axes[0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 4), fontsize=7.5,
                frameon=False)
@@ -1072,15 +1085,42 @@ def angle_curves_figure(trial: TrialResult, variant: str | None) -> Figure:
     return fig
 
 
+def _light_ticks(ax: Any, y_ticks: Sequence[float], x_ticks: Sequence[float], *,
+                 x_labels: bool) -> None:
+    """Grid lines and tick labels at ``y_ticks`` and ``x_ticks`` drawn as two line
+    collections and plain texts, matplotlib's own ticks switched off: its tick objects (five
+    artists each, laid out at every drawing) were most of a figure's drawing time, not the
+    curves (profiled: a 3 × 3 grid of empty axes drew in 0.6 s with its default ticks, 0.08 s
+    without)."""
+    from matplotlib.ticker import NullLocator
+
+    ax.xaxis.set_major_locator(NullLocator())
+    ax.yaxis.set_major_locator(NullLocator())
+    grid = {"color": "0.85", "linewidth": 0.4, "zorder": 0}
+    ax.hlines(y_ticks, 0, 1, transform=ax.get_yaxis_transform(), **grid)
+    ax.vlines(x_ticks, 0, 1, transform=ax.get_xaxis_transform(), **grid)
+    for v in y_ticks:
+        ax.text(-0.012, v, f"{v:g}", transform=ax.get_yaxis_transform(), fontsize=7,
+                ha="right", va="center")
+    if x_labels:
+        for v in x_ticks:
+            ax.text(v, -0.025, f"{v:g}", transform=ax.get_xaxis_transform(), fontsize=7,
+                    ha="center", va="top")
+
+
+def save_angle_curves(figures: Sequence[tuple[str, Figure]], out_dir: str | Path) -> None:
+    """``(trial id, figure)`` pairs written as ``<out_dir>/<trial>_angles.pdf`` (vector) and
+    ``.png``, each file whole or not at all."""
+    out = Path(out_dir)
+    for trial_id, fig in figures:
+        _save_pdf_png(fig, out / f"{trial_id}_angles.pdf", out / f"{trial_id}_angles.png")
+
+
 def write_angle_curves(trials: Sequence[TrialResult], variant: str | None,
                        out_dir: str | Path) -> list[Figure]:
-    """Each trial's :func:`angle_curves_figure`, drawn once, written as
-    ``<out_dir>/<trial>_angles.pdf`` (vector) and ``.png``; returns the figures (for the
-    report, which prints the same ones)."""
-    out = Path(out_dir)
-    figs = []
-    for t in trials:
-        fig = angle_curves_figure(t, variant)
-        _save_pdf_png(fig, out / f"{t.trial_id}_angles.pdf", out / f"{t.trial_id}_angles.png")
-        figs.append(fig)
+    """Each trial's :func:`angle_curves_figure`, drawn once, written by
+    :func:`save_angle_curves`; returns the figures (for the report, which prints the same
+    ones)."""
+    figs = [angle_curves_figure(t, variant) for t in trials]
+    save_angle_curves([(t.trial_id, f) for t, f in zip(trials, figs, strict=True)], out_dir)
     return figs

@@ -7,14 +7,19 @@ variant's joint centres (CSV and C3D, mocap frame) as soon as a worker has them.
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
+import pickle
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from kinect_eval import __version__
+from kinect_eval.errors import OutputError
 from kinect_eval.evaluation.evaluate import (
     by_task,
     table4_by_task,
@@ -36,7 +41,8 @@ from kinect_eval.report.provenance import (
 from kinect_eval.results import FusedEval, Progress, RunResult
 from kinect_eval.session.manifest import Session
 
-__all__ = ["MODEL_ANGLE_PREFIX", "fused_angles_csv", "write_fused", "write_run_outputs"]
+__all__ = ["MODEL_ANGLE_PREFIX", "fused_angles_csv", "in_background", "write_fused",
+           "write_run_outputs"]
 
 
 def write_run_outputs(result: RunResult, session: Session, stage: Path, timings: dict[str, Any],
@@ -68,29 +74,39 @@ def write_run_outputs(result: RunResult, session: Session, stage: Path, timings:
         df.to_csv(stage / name, index=False, float_format="%.3f")
     t = timed(timings, "write_tables", t)
     step(1)
-    figs = []
-    report.figure4_segment_lengths(result.lengths, stage / "figure4_segment_lengths.pdf",
-                                   stage / "figure4_segment_lengths.png")
-    figs.append(stage / "figure4_segment_lengths.png")
-    report.joint_error_bars(result.table2, stage / "joint_errors.pdf",
-                            stage / "joint_errors.png")
-    figs.append(stage / "joint_errors.png")
-    # the angle curves of each trial (the run's first variant fused), drawn once: their own
-    # files here, the same figures in the report
+    # The angle curves of each trial (the run's first variant fused) are drawn once, here;
+    # a forked child writes their own files while this process draws the other figures and
+    # the report, which prints the same figures (on a second core their files cost no wall
+    # time: docs/run.md)
     (stage / "figures").mkdir(exist_ok=True)
-    angle_figs = report.write_angle_curves(result.trials, _first_variant(result),
-                                           stage / "figures")
-    t = timed(timings, "figures", t)
-    step(2)
-
-    vers = versions()
-    report.write_report_pdf(
-        stage / "report.pdf", table2=result.table2, table3=result.table3,
-        improvements=result.improvements, figure_pngs=(), summary=result.summary,
-        parameters=result.parameters, versions=vers, lengths=result.lengths,
-        table4=result.table4, angle_figures=angle_figs,
-    )
-    t = timed(timings, "pdf", t)
+    variant = _first_variant(result)
+    angle_figs = [report.angle_curves_figure(tr, variant) for tr in result.trials]
+    saved = in_background(report.save_angle_curves,
+                          [(tr.trial_id, f) for tr, f in zip(result.trials, angle_figs,
+                                                              strict=True)],
+                          stage / "figures")
+    t = timed(timings, "angle_figures", t)
+    try:
+        report.figure4_segment_lengths(result.lengths, stage / "figure4_segment_lengths.pdf",
+                                       stage / "figure4_segment_lengths.png")
+        report.joint_error_bars(result.table2, stage / "joint_errors.pdf",
+                                stage / "joint_errors.png")
+        t = timed(timings, "figures", t)
+        step(2)
+        vers = versions()
+        report.write_report_pdf(
+            stage / "report.pdf", table2=result.table2, table3=result.table3,
+            improvements=result.improvements, figure_pngs=(), summary=result.summary,
+            parameters=result.parameters, versions=vers, lengths=result.lengths,
+            table4=result.table4, angle_figures=angle_figs,
+        )
+        t = timed(timings, "pdf", t)
+    except BaseException:
+        with contextlib.suppress(Exception):
+            saved()  # the child's outcome, not to leave it behind
+        raise
+    saved()
+    t = timed(timings, "angle_figures", t)  # waiting for the child, if it is still drawing
     step(3)
     inputs = {str(p): sha256_file(p) for p in input_files(session)}
     timings["checksums"] = time.perf_counter() - t
@@ -113,6 +129,46 @@ def write_run_outputs(result: RunResult, session: Session, stage: Path, timings:
     (stage / "run.json").write_text(json.dumps(jsonable(run), indent=2, sort_keys=True),
                                     encoding="utf-8")
     step(4)
+
+
+def in_background(fn: Callable[..., None], *args: Any) -> Callable[[], None]:
+    """Start ``fn(*args)`` in a forked child process (it sees this process's objects as they
+    are now, copy-on-write) and return ``wait()``, which waits for it and re-raises its
+    exception here. Where ``os.fork`` is missing, ``fn`` runs at once."""
+    if not hasattr(os, "fork"):  # pragma: no cover - not on POSIX
+        fn(*args)
+        return lambda: None
+    read_fd, write_fd = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: never returns into the caller's code
+        code = 0
+        try:
+            os.close(read_fd)
+            try:
+                fn(*args)
+            except BaseException as exc:  # noqa: BLE001 - sent whole to the parent
+                code = 1
+                try:
+                    msg = pickle.dumps(exc)
+                except Exception:  # noqa: BLE001 - an exception that cannot be pickled
+                    msg = pickle.dumps(RuntimeError(f"{type(exc).__name__}: {exc}"))
+                with os.fdopen(write_fd, "wb") as fh:
+                    fh.write(msg)
+        finally:
+            os._exit(code)
+    os.close(write_fd)
+
+    def wait() -> None:
+        with os.fdopen(read_fd, "rb") as fh:
+            msg = fh.read()
+        _, status = os.waitpid(pid, 0)
+        if msg:
+            raise pickle.loads(msg)
+        code = os.waitstatus_to_exitcode(status)
+        if code != 0:
+            raise OutputError(f"the process writing the figures failed (exit status {code})")
+
+    return wait
 
 
 def _first_variant(result: RunResult) -> str | None:
