@@ -15,7 +15,9 @@ Writes the fused joint centres (first camera's frame) in the format of ``-o``'s 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import click
 
@@ -90,6 +92,7 @@ def command(recordings: tuple[Path, ...], out: Path, fmt: str | None, y_up: bool
     cfg = load_protocol(protocol).fusion
     model = load_model(model_name, side_lengths=cfg.side_lengths)
     recs = [load_skeleton(p) for p in recordings]
+    _check_fused_joints(recordings, recs)
     streams = [make_stream(recs[0], sensor_id=f"s0_{recordings[0].stem}")]
     for i, (p, rec) in enumerate(zip(recordings[1:], recs[1:], strict=True), start=1):
         if not cals:
@@ -123,3 +126,18 @@ def command(recordings: tuple[Path, ...], out: Path, fmt: str | None, y_up: bool
         click.echo(f"  {res.n_gated} joint measurement(s) left out by the innovation gate")
     for note in res.notes:
         click.echo(f"  note: {note}")
+
+
+def _check_fused_joints(paths: Sequence[Path], recs: Sequence[Any]) -> None:
+    """A joint the human model fuses that no recording ever measures stops the command,
+    named (the loaders only note joints NaN in every frame)."""
+    from kinect_eval.fusion.engine import FUSED_JOINTS
+    from kinect_eval.session.validate import never_measured
+
+    lacking = [never_measured(r) for r in recs]
+    bad = [j for j in FUSED_JOINTS if all(j in m or r.layout.canonical_index(j) is None
+                                          for m, r in zip(lacking, recs, strict=True))]
+    if bad:
+        raise KinectEvalError(
+            f"{', '.join(map(str, paths))}: joint(s) {', '.join(bad)} missing (NaN) in every "
+            "frame of every recording; the fusion needs them")

@@ -26,7 +26,8 @@ from kinect_eval.joints import JointLayout
 from kinect_eval.recordings import SkeletonRecording
 
 __all__ = ["CAMERA_RATE_HZ", "KNOWN_FORMATS", "MAGIC", "MAX_COORDINATE_M", "MAX_TIME_S",
-    "TextTable", "UNIT_SCALE_TO_M", "check_coordinates", "check_order", "check_rate",
+    "NEVER_MEASURED_NOTE", "TextTable", "UNIT_SCALE_TO_M", "check_coordinates", "check_order",
+    "check_rate",
     "check_skeleton", "check_time", "check_time_range", "clean_positions", "integer_column",
     "load_kinect2_csv", "numeric_block", "numeric_column", "pick_body", "read_text",
     "split_table", "units_scale", "write_kinect2_csv"]
@@ -246,15 +247,22 @@ def check_coordinates(path: Path, values_m: np.ndarray, place: Callable[[int, in
               f"depth-camera measurement (limit {MAX_COORDINATE_M:g} m)")
 
 
+#: how a loader's note on mapped joints that are NaN in every frame begins
+NEVER_MEASURED_NOTE = "joints never measured (NaN in every frame)"
+
+
 def check_skeleton(
     path: Path, layout: JointLayout, positions_m: np.ndarray, units: str,
     notes: list[str] | None = None, absent: Collection[str] = (),
 ) -> None:
-    """Reject a joint NaN in every frame and impossible units.
+    """Note the joints never measured and reject impossible units.
 
-    A joint mapped onto a canonical name that is NaN in every frame is an error, unless it is
-    one of ``absent`` (joints the file's own layout does not have, already noted); an
-    unmapped one (hand tips, thumbs, face points) is only noted in ``notes``.
+    A joint NaN in every frame is not an error here: a recording may lack joints (a Kinect 2
+    export without hand joints) that nothing downstream needs. Every such joint, but those
+    of ``absent`` (joints the file's own layout does not have, already noted), is listed in
+    ``notes``: a mapped one with its canonical name, so that a session's validation
+    (:mod:`kinect_eval.session.validate`) can tell whether an evaluated quantity needs it
+    and stop there, naming it.
 
     Standing height: per frame the distance from the head joint to the mean of the feet
     (ankles when feet are missing); its 95th percentile over frames must be 1-2.5 m (the head
@@ -262,16 +270,15 @@ def check_skeleton(
     while a factor-10 unit error is not). Skipped when no frame has head and feet.
     """
     finite = np.isfinite(positions_m).all(axis=2)
-    mapped = set(layout.canonical.values())
+    sdk_to_canonical = {v: k for k, v in layout.canonical.items()}
     never = [layout.joints[j] for j in range(layout.n_joints) if not finite[:, j].any()]
-    bad = [n for n in never if n in mapped and n not in absent]
     never = [n for n in never if n not in absent]
-    if bad:
-        raise InputFileError(
-            path, f"joint {', '.join(bad)} is missing (NaN) in every frame"
-        )
-    if never and notes is not None:
-        notes.append(f"joints never measured (not used downstream): {', '.join(never)}")
+    mapped = [f"{n} ({sdk_to_canonical[n]})" for n in never if n in sdk_to_canonical]
+    unmapped = [n for n in never if n not in sdk_to_canonical]
+    if mapped and notes is not None:
+        notes.append(f"{NEVER_MEASURED_NOTE}: {', '.join(mapped)}")
+    if unmapped and notes is not None:
+        notes.append(f"joints never measured (not used downstream): {', '.join(unmapped)}")
     head = layout.canonical_index("head")
     if head is None:
         return

@@ -26,18 +26,19 @@ from typing import Any
 import numpy as np
 
 from kinect_eval.errors import KinectEvalError, ValidationFailed
-from kinect_eval.fusion.engine import check_length_settings
+from kinect_eval.fusion.engine import FUSED_JOINTS, check_length_settings
 from kinect_eval.io.detect import load_markers, load_skeleton
 from kinect_eval.io.files import input_problem
-from kinect_eval.joints import RETAINED_JOINTS
+from kinect_eval.io.kinect2_csv import NEVER_MEASURED_NOTE
+from kinect_eval.joints import RETAINED_JOINTS, SEGMENTS
 from kinect_eval.recordings import MarkerRecording, SkeletonRecording
 from kinect_eval.reference.markersets import load_marker_set
 from kinect_eval.session.manifest import SensorSpec, Session, TrialSpec
 from kinect_eval.session.protocol import Protocol
 from kinect_eval.session.protocol_file import load_protocol
 
-__all__ = ["ValidationReport", "ValidationRow", "format_table", "state_shares",
-           "validate_session"]
+__all__ = ["ValidationReport", "ValidationRow", "format_table", "joint_uses",
+           "never_measured", "state_shares", "validate_session"]
 
 
 @dataclass(frozen=True)
@@ -138,6 +139,54 @@ def state_shares(rec: SkeletonRecording,
     if n_nan:
         shares.append(("NaN", n_nan / total))
     return kind, tuple(shares)
+
+
+def joint_uses(joint: str) -> list[str]:
+    """What of a run needs the canonical ``joint``: ``Table 2`` (the 15 retained joints),
+    ``the body frame`` (spine base, hips, neck), ``Table 3 (<segments>)`` and ``the fusion``
+    (its 18 joints, :data:`kinect_eval.fusion.engine.FUSED_JOINTS`); empty when nothing
+    does (hands, clavicles, spine chest: a recording may lack them)."""
+    from kinect_eval.reference.bodyframe import BODY_FRAME_JOINTS
+
+    uses = []
+    if joint in RETAINED_JOINTS:
+        uses.append("Table 2")
+    if joint in BODY_FRAME_JOINTS:
+        uses.append("the body frame")
+    segs = [name for name, ends in SEGMENTS.items() if joint in ends]
+    if segs:
+        uses.append(f"Table 3 ({', '.join(segs)})")
+    if joint in FUSED_JOINTS:
+        uses.append("the fusion")
+    return uses
+
+
+def never_measured(rec: SkeletonRecording) -> dict[str, str]:
+    """Canonical joint -> SDK name of the joints ``rec``'s layout maps that are NaN in every
+    frame (layout order)."""
+    out = {}
+    for sdk_index, sdk in enumerate(rec.layout.joints):
+        canonical = next((c for c, s in rec.layout.canonical.items() if s == sdk), None)
+        if canonical is not None and not np.isfinite(rec.positions_m[:, sdk_index]).all(
+                axis=-1).any():
+            out[canonical] = sdk
+    return out
+
+
+def _check_joints(found: _Findings, path: Path, rec: SkeletonRecording) -> None:
+    """A joint never measured: a problem naming it when a table, the body frame or the
+    fusion needs it, else a note (the run goes on without it)."""
+    missing = never_measured(rec)
+    needed = {c: sdk for c, sdk in missing.items() if joint_uses(c)}
+    for c, sdk in needed.items():
+        uses = joint_uses(c)
+        what = uses[0] if len(uses) == 1 else ", ".join(uses[:-1]) + " and " + uses[-1]
+        found.problems.append(f"{path}: joint {sdk} ({c}) is missing (NaN) in every frame; "
+                              f"{what} need{'s' if len(uses) == 1 else ''} it")
+    spare = [f"{sdk} ({c})" for c, sdk in missing.items() if c not in needed]
+    if spare:
+        found.notes.append(f"{path}: {NEVER_MEASURED_NOTE}: {', '.join(spare)}; no table, "
+                           "figure or fusion uses them: the run goes on without them")
 
 
 def _span(time_s: np.ndarray) -> tuple[float, float]:
@@ -280,7 +329,10 @@ def _check_recording(found: _Findings, trial: TrialSpec, sensor: SensorSpec, whe
     if rec.sensor_model != sensor.model:
         found.problems.append(f"{path}: holds a {rec.sensor_model} recording but sensor "
                               f"{sensor.id!r} is a {sensor.model} (sensors[].model)")
-    found.notes.extend(f"{path}: {note}" for note in rec.notes)
+    # the loader lists the joints never measured; whether that matters is said here
+    found.notes.extend(f"{path}: {note}" for note in rec.notes
+                       if not note.startswith(NEVER_MEASURED_NOTE))
+    _check_joints(found, path, rec)
     n = rec.n_frames
     if n < 2:
         found.problems.append(f"{path}: only {n} frame(s)")

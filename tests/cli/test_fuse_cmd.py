@@ -134,3 +134,19 @@ def test_fuse_refuses_uncalibrated_cameras_and_warns_on_bad_calibration(tmp_path
     broken.write_text('{"rotation": [[1, 0], [0, 1]], "translation_m": [0, 0, 0]}')
     assert main(["fuse", str(fa), str(fb), "--calibration", str(broken), "-o", str(out)]) == 1
     assert "broken.json" in capsys.readouterr().err
+
+
+@needs_real
+def test_fuse_names_a_fused_joint_no_recording_measures(tmp_path, capsys):
+    """The loaders only note a joint NaN in every frame; the fusion needs its 18 joints."""
+    from kinect_eval.io.azure import load_azure_csv, write_azure_csv
+
+    a = load_azure_csv(AZURE)
+    pos = a.positions_m.copy()
+    pos[:, a.layout.canonical_index("elbow_l")] = np.nan
+    f = tmp_path / "no_elbow.csv"
+    write_azure_csv(f, dataclasses.replace(a, positions_m=pos))
+    assert main(["fuse", str(f), "--out", str(tmp_path / "fused.csv")]) == 1
+    err = capsys.readouterr().err
+    assert "elbow_l missing (NaN) in every frame of every recording" in err
+    assert not (tmp_path / "fused.csv").exists()

@@ -248,15 +248,17 @@ def test_reject_non_increasing(tmp_path: Path, rng: np.random.Generator) -> None
     _reject(load_azure_csv, f, "non-increasing", "line 6")
 
 
-def test_reject_joint_nan_everywhere(tmp_path: Path, rng: np.random.Generator) -> None:
+def test_joint_nan_everywhere_is_noted(tmp_path: Path, rng: np.random.Generator) -> None:
+    """Noted with its canonical name; validation decides whether a run needs it."""
     a = person(rng)
     a.positions_m[:, A32.index_of("ANKLE_RIGHT")] = np.nan
     f = tmp_path / "n.csv"
     write_azure_csv(f, a)
-    _reject(load_azure_csv, f, "ANKLE_RIGHT", "every frame")
+    note = "joints never measured (NaN in every frame): ANKLE_RIGHT (ankle_r)"
+    assert note in load_azure_csv(f).notes
     j = tmp_path / "n.json"
     write_azure_json(j, replace(a, has_state=False), sdk_version="1.1.0")
-    _reject(load_azure_json, j, "ANKLE_RIGHT", "every frame")
+    assert note in load_azure_json(j).notes
 
 
 def test_reject_impossible_units(tmp_path: Path, rng: np.random.Generator) -> None:

@@ -216,12 +216,16 @@ def test_reject_repeated_time_of_one_body(tmp_path: Path, rng: np.random.Generat
     _reject(f, "non-increasing", "line 9")
 
 
-def test_reject_joint_nan_everywhere(tmp_path: Path, rng: np.random.Generator) -> None:
+def test_mapped_joint_nan_everywhere_is_noted(tmp_path: Path, rng: np.random.Generator) -> None:
+    """The loader lists it with its canonical name; whether a run needs it is validation's
+    call (tests/pipeline/test_missing_joints.py)."""
     rec = person(rng)
     rec.positions_m[:, LAYOUT.index_of("WristLeft")] = np.nan
     f = tmp_path / "n.csv"
     write_kinect2_csv(f, rec)
-    _reject(f, "WristLeft", "every frame")
+    r = load_kinect2_csv(f)
+    assert np.isnan(r.positions_m[:, LAYOUT.index_of("WristLeft")]).all()
+    assert "joints never measured (NaN in every frame): WristLeft (wrist_l)" in r.notes
 
 
 def test_unmapped_joint_missing_is_only_noted(tmp_path: Path, rng: np.random.Generator) -> None:
