@@ -459,10 +459,13 @@ def _refine(c: np.ndarray, k: np.ndarray) -> np.ndarray:
     km = np.clip(k - 1, 0, c.shape[1] - 1)
     kp = np.clip(k + 1, 0, c.shape[1] - 1)
     c0, cm, cp = c[rows, k], c[rows, km], c[rows, kp]
-    den = cm - 2.0 * c0 + cp
-    with np.errstate(invalid="ignore", divide="ignore"):
+    # a row without a finite peak (every lag -inf) or a peak beside one: no refinement, and
+    # no "invalid value" warning from inf - inf
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        den = cm - 2.0 * c0 + cp
         frac = np.where(den < 0, 0.5 * (cm - cp) / den, 0.0)
-    interior = (k > 0) & (k < c.shape[1] - 1) & np.isfinite(cm) & np.isfinite(cp)
+    interior = ((k > 0) & (k < c.shape[1] - 1) & np.isfinite(cm) & np.isfinite(cp)
+                & np.isfinite(c0))
     return np.where(interior & np.isfinite(frac), np.clip(frac, -0.5, 0.5), 0.0)
 
 

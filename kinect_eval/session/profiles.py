@@ -28,7 +28,7 @@ __all__ = ["OPTIONAL_CAMERA_KEYS", "OPTIONAL_MODEL_KEYS", "PROFILE_KEYS", "apply
 OPTIONAL_MODEL_KEYS = frozenset({
     "bias_frame", "pelvis_error_mm", "swap_rate_per_min", "swap_duration_s",
     "swap_min_view_deg", "swap_leg_fraction", "loss_burst_rate_per_min", "loss_burst_s",
-    "fov_deg",
+    "fov_deg", "clock_offset_range_s",
 })
 OPTIONAL_CAMERA_KEYS = frozenset({"reference_distance_m"})
 PROFILE_KEYS = frozenset({"name", "description", "breaks", "override"})

@@ -107,6 +107,9 @@ class SensorModel:
     loss_burst_rate_per_min: float = 0.0
     loss_burst_s: tuple[float, float] = (0.2, 1.0)
     fov_deg: tuple[float, float] | None = None
+    #: half-width (s) of a uniform clock-offset draw around ``clock_offset_mean_s``, each
+    #: trial (a recording whose devices' streams were cut separately); 0: the normal draw
+    clock_offset_range_s: float = 0.0
 
     @property
     def has_state(self) -> bool:
@@ -254,6 +257,7 @@ def _model(name: str, d: Mapping[str, Any], path: Path) -> SensorModel:
         loss_burst_rate_per_min=opt("loss_burst_rate_per_min", 0.0),
         loss_burst_s=pair("loss_burst_s", (0.2, 1.0)),
         fov_deg=fov if fov[0] > 0 and fov[1] > 0 else None,
+        clock_offset_range_s=opt("clock_offset_range_s", 0.0),
     )
     return SensorModel(
         name=name, layout=str(g("layout")), sdk_version=str(g("sdk_version")),

@@ -14,7 +14,7 @@ from kinect_eval.errors import KinectEvalError
 from kinect_eval.simulate.anthropometry import Subject, make_subject
 from kinect_eval.simulate.markers import simulate_markers
 from kinect_eval.simulate.noise import stream
-from kinect_eval.simulate.protocol import SimulationProtocol
+from kinect_eval.simulate.protocol import SensorModel, SimulationProtocol
 from kinect_eval.simulate.sensors import CameraPose, CameraTrial, camera_pose, simulate_camera
 from kinect_eval.simulate.truth import Pose, TaskTiming, make_timing, pose_at
 
@@ -44,6 +44,15 @@ class SessionArrays:
     trials: tuple[TrialArrays, ...]
 
 
+def _draw_offset(m: SensorModel, r: np.random.Generator) -> float:
+    """One clock offset of sensor model ``m``: normal (mean, SD), or uniform within
+    ``clock_offset_range_s`` of the mean when that is set."""
+    if m.clock_offset_range_s > 0:
+        return float(m.clock_offset_mean_s + r.uniform(-m.clock_offset_range_s,
+                                                       m.clock_offset_range_s))
+    return float(r.normal(m.clock_offset_mean_s, m.clock_offset_sd_s))
+
+
 def draw_offsets(protocol: SimulationProtocol, seed: int, trial_id: str) -> dict[str, float]:
     """Clock offset (camera minus mocap, s) of every sensor for one trial."""
     out: dict[str, float] = {}
@@ -54,13 +63,13 @@ def draw_offsets(protocol: SimulationProtocol, seed: int, trial_id: str) -> dict
         if m.clock_shared:
             if s.model not in shared:
                 r = stream(seed, "clock", s.model, trial_id)
-                shared[s.model] = float(r.normal(m.clock_offset_mean_s, m.clock_offset_sd_s))
+                shared[s.model] = _draw_offset(m, r)
                 chain_pos[s.model] = 0
             out[s.id] = shared[s.model] + chain_pos[s.model] * m.subordinate_delay_s
             chain_pos[s.model] += 1
         else:
             r = stream(seed, "clock", s.id, trial_id)
-            out[s.id] = float(r.normal(m.clock_offset_mean_s, m.clock_offset_sd_s))
+            out[s.id] = _draw_offset(m, r)
     return out
 
 
