@@ -86,6 +86,9 @@ class CameraEval:
     offset_info: dict[str, Any] = field(default_factory=dict)
     #: joint errors in both evaluation frames, {"body": (N, 15), "world": (N, 15)}
     joint_err_by_frame: dict[str, np.ndarray] = field(default_factory=dict)
+    #: the angle between this camera's trunk direction (spine base -> neck) after its world
+    #: registration and the mocap's, over the trial's frames: {"mean": deg, "max": deg}
+    trunk_direction_deg: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass
@@ -148,3 +151,8 @@ class RunResult:
     summary: dict[str, Any]
     parameters: dict[str, Any]
     out_dir: Path | None = None
+    #: Table 2 in each evaluation frame, ``{"body": ..., "world": ...}``, whatever the run's
+    #: frame (``table2`` is the run's frame's); empty when not built
+    table2_by_frame: dict[str, pd.DataFrame] = field(default_factory=dict)
+    #: the improvements computed from the world frame's Table 2 (``improvements_world.csv``)
+    improvements_world: pd.DataFrame | None = None

@@ -32,8 +32,9 @@ from kinect_eval.results import CameraEval, FusedEval, TrialResult
 from kinect_eval.segments import segment_lengths
 
 __all__ = ["SEGMENT_NAMES", "build_tables", "by_task", "group_evaluations", "improvement_pct",
-           "joint_errors_m", "long_lengths", "segment_errors_m", "select",
-           "sensor_model_order", "summarise_columns", "total_row"]
+           "improvements_table", "joint_errors_m", "joint_table", "long_lengths",
+           "segment_errors_m", "select", "sensor_model_order", "summarise_columns",
+           "total_row", "trunk_direction_difference_deg"]
 
 
 def select(positions_m: np.ndarray, names: Sequence[str], wanted: Sequence[str]) -> np.ndarray:
@@ -73,6 +74,37 @@ def joint_errors_m(
     e = select(est, estimate_names, joints)
     r = select(ref, reference_names, joints)
     return np.sqrt(np.sum((e - r) ** 2, axis=2))
+
+
+def trunk_direction_difference_deg(
+    estimate_m: np.ndarray,
+    estimate_names: Sequence[str],
+    reference_m: np.ndarray,
+    reference_names: Sequence[str],
+) -> np.ndarray:
+    """``(N,)`` angle (degrees) between the estimate's trunk direction (spine base -> neck)
+    and the reference's, frame by frame; both ``(N, ., 3)`` in one frame (the world frame:
+    a camera after its registration to the mocap). NaN where a joint is missing.
+
+    The body frame of the evaluation (:mod:`kinect_eval.reference.bodyframe`) takes its y
+    axis from this direction, so a difference of ``d`` radians moves a joint at distance
+    ``r`` from the spine base by about ``r d`` in the body frame (docs/reference.md).
+    """
+    def trunk(p: np.ndarray, names: Sequence[str]) -> np.ndarray:
+        names = list(names)
+        if "spine_base" not in names or "neck" not in names:
+            return np.full((np.asarray(p).shape[0], 3), np.nan)
+        q = np.asarray(p, dtype=float)
+        return q[:, names.index("neck")] - q[:, names.index("spine_base")]
+
+    a = trunk(estimate_m, estimate_names)
+    b = trunk(reference_m, reference_names)
+    if a.shape[0] != b.shape[0]:
+        raise ValueError(f"estimate has {a.shape[0]} frames, reference {b.shape[0]}")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cross = np.linalg.norm(np.cross(a, b), axis=1)
+        dot = np.sum(a * b, axis=1)
+        return np.degrees(np.arctan2(cross, dot))  # NaN where either is NaN
 
 
 def segment_errors_m(
@@ -181,35 +213,56 @@ def sensor_model_order(sensor_model: str) -> int:
     return 0 if sensor_model == "kinect2" else 1
 
 
+def _joint_err(e: CameraEval | FusedEval, frame: str | None) -> np.ndarray:
+    """``e``'s per-frame joint errors in ``frame`` (None: the run's frame, ``joint_err_m``)."""
+    if frame is None:
+        return e.joint_err_m
+    if frame not in e.joint_err_by_frame:
+        raise KeyError(f"no {frame!r}-frame joint errors for {type(e).__name__} "
+                       f"{getattr(e, 'sensor_id', getattr(e, 'variant', ''))}")
+    return e.joint_err_by_frame[frame]
+
+
 def _cells(base: dict[str, Any], evals: Sequence[CameraEval | FusedEval],
-           t2: list[dict[str, Any]] | None, t3: list[dict[str, Any]]) -> None:
-    """Append the Table 2 (when ``t2`` is given) and Table 3 rows of ``evals`` pooled."""
+           t2: list[dict[str, Any]] | None, t3: list[dict[str, Any]] | None,
+           frame: str | None = None) -> None:
+    """Append the Table 2 (when ``t2`` is given, joint errors in ``frame``) and Table 3
+    (when ``t3`` is given) rows of ``evals`` pooled."""
     if t2 is not None:
-        err = np.concatenate([e.joint_err_m for e in evals])
+        err = np.concatenate([_joint_err(e, frame) for e in evals])
         t2 += _rows(base, err, RETAINED_JOINTS, "joint")
+    if t3 is None:
+        return
     seg = np.concatenate([e.seg_err_m for e in evals])
     lengths = np.concatenate([e.seg_len_m for e in evals])
     t3 += _rows(base, seg, SEGMENT_NAMES, "segment", _length_sd(lengths))
 
 
-def build_tables(trials: Sequence[TrialResult]) -> dict[str, pd.DataFrame]:
-    """Tables 2 and 3, improvements and the per-trial breakdowns from trial results."""
+def _sorted_groups(trials: Sequence[TrialResult]
+                   ) -> tuple[list[tuple[tuple[str, float], list[CameraEval]]],
+                              list[tuple[tuple[str, str], list[FusedEval]]]]:
     raw, fus = group_evaluations(trials)
-    t2: list[dict[str, Any]] = []
-    t3: list[dict[str, Any]] = []
-    for (model, placement), cams in sorted(
-            raw.items(), key=lambda kv: (sensor_model_order(kv[0][0]), kv[0][1])):
-        _cells(_raw_base(model, placement), cams, t2, t3)
-    # Paper Table 3 pools raw data "independently of the placement".
-    for model in sorted({m for m, _ in raw}, key=sensor_model_order):
-        cams = [c for (m, _), cs in raw.items() if m == model for c in cs]
-        _cells({**_raw_base(model, np.nan), "variant": "all"}, cams, None, t3)
-    for (model, variant), fs in sorted(fus.items(), key=lambda kv: sensor_model_order(kv[0][0])):
-        _cells(_fused_base(model, variant), fs, t2, t3)
-    table2 = pd.DataFrame(t2)
-    table3 = pd.DataFrame(t3)
+    return (sorted(raw.items(), key=lambda kv: (sensor_model_order(kv[0][0]), kv[0][1])),
+            sorted(fus.items(), key=lambda kv: sensor_model_order(kv[0][0])))
 
-    # the paper's improvements: each fusion variant against each raw camera it fused
+
+def joint_table(trials: Sequence[TrialResult], frame: str | None = None) -> pd.DataFrame:
+    """Table 2 of ``trials`` with the joint errors of ``frame`` (``"body"``, ``"world"``;
+    None: each evaluation's ``joint_err_m``, the run's frame): the rows of
+    :func:`build_tables`'s ``table2``."""
+    raw, fus = _sorted_groups(trials)
+    t2: list[dict[str, Any]] = []
+    for (model, placement), cams in raw:
+        _cells(_raw_base(model, placement), cams, t2, None, frame)
+    for (model, variant), fs in fus:
+        _cells(_fused_base(model, variant), fs, t2, None, frame)
+    return pd.DataFrame(t2)
+
+
+def improvements_table(trials: Sequence[TrialResult], table2: pd.DataFrame) -> pd.DataFrame:
+    """The paper's improvements: each fusion variant's Table 2 total against each raw camera
+    it fused (columns ``sensor_model, variant, placement_deg, raw_total_mm, fused_total_mm,
+    improvement_pct``)."""
     fused_placements: dict[str, set[float]] = {}
     for t in trials:
         placement_of = {c.sensor_id: c.placement_deg for c in t.cameras}
@@ -217,8 +270,9 @@ def build_tables(trials: Sequence[TrialResult]) -> dict[str, pd.DataFrame]:
             fused_placements.setdefault(f.sensor_model, set()).update(
                 placement_of[s] for s in f.sensors)
     imp: list[dict[str, Any]] = []
-    totals = table2[table2["joint"] == "total"]
-    for _, frow in totals[totals["source"] == "fusion"].iterrows():
+    totals = table2[table2["joint"] == "total"] if not table2.empty else table2
+    for _, frow in (totals[totals["source"] == "fusion"].iterrows() if not totals.empty
+                    else iter(())):
         sides = fused_placements.get(frow["sensor_model"], set())
         raws = totals[(totals["source"] == "raw")
                       & (totals["sensor_model"] == frow["sensor_model"])
@@ -230,9 +284,26 @@ def build_tables(trials: Sequence[TrialResult]) -> dict[str, pd.DataFrame]:
                 "fused_total_mm": frow["mean_mm"],
                 "improvement_pct": improvement_pct(r["mean_mm"], frow["mean_mm"]),
             })
-    improvements = pd.DataFrame(imp, columns=["sensor_model", "variant", "placement_deg",
-                                              "raw_total_mm", "fused_total_mm",
-                                              "improvement_pct"])
+    return pd.DataFrame(imp, columns=["sensor_model", "variant", "placement_deg",
+                                      "raw_total_mm", "fused_total_mm", "improvement_pct"])
+
+
+def build_tables(trials: Sequence[TrialResult]) -> dict[str, pd.DataFrame]:
+    """Tables 2 and 3, improvements and the per-trial breakdowns from trial results (joint
+    errors in the run's frame; :func:`joint_table` gives Table 2 in another)."""
+    raw, fus = _sorted_groups(trials)
+    table2 = joint_table(trials)
+    t3: list[dict[str, Any]] = []
+    for (model, placement), cams in raw:
+        _cells(_raw_base(model, placement), cams, None, t3)
+    # Paper Table 3 pools raw data "independently of the placement".
+    for model in sorted({m for (m, _), _ in raw}, key=sensor_model_order):
+        cams = [c for (m, _), cs in raw if m == model for c in cs]
+        _cells({**_raw_base(model, np.nan), "variant": "all"}, cams, None, t3)
+    for (model, variant), fs in fus:
+        _cells(_fused_base(model, variant), fs, None, t3)
+    table3 = pd.DataFrame(t3)
+    improvements = improvements_table(trials, table2)
 
     by2: list[dict[str, Any]] = []
     by3: list[dict[str, Any]] = []
@@ -243,8 +314,11 @@ def build_tables(trials: Sequence[TrialResult]) -> dict[str, pd.DataFrame]:
         for f in t.fused:
             _cells({**tb, **_fused_base(f.sensor_model, f.variant)}, [f], by2, by3)
 
-    parts = [(model, "raw", c.seg_len_m) for (model, _), cams in raw.items() for c in cams]
-    parts += [(model, variant, f.seg_len_m) for (model, variant), fs in fus.items() for f in fs]
+    raw_seen, fus_seen = group_evaluations(trials)  # first-seen order, as Fig. 4 draws them
+    parts = [(model, "raw", c.seg_len_m) for (model, _), cams in raw_seen.items()
+             for c in cams]
+    parts += [(model, variant, f.seg_len_m) for (model, variant), fs in fus_seen.items()
+              for f in fs]
     parts += [("mocap", "reference", t.reference_seg_len_m) for t in trials
               if t.reference_seg_len_m is not None]
     return {"table2": table2, "table3": table3, "improvements": improvements,

@@ -57,6 +57,8 @@ from kinect_eval.errors import (
 )
 from kinect_eval.evaluation.evaluate import (
     build_tables,
+    improvements_table,
+    joint_table,
 )
 from kinect_eval.fusion.engine import FusionConfig, parse_variant
 from kinect_eval.io.atomic import check_output_location, resolve_output_dir, staged_folder
@@ -419,6 +421,10 @@ def _result(ctx: RunContext, session: Session, trials: list[TrialResult], config
     opts = ctx.options
     tables = build_tables(trials)
     summary = run_summary(session, trials, opts, variants)
+    for entry, t in zip(summary["per_trial"], trials, strict=True):
+        # a camera's limb error told apart from the body frame's lever (docs/reference.md)
+        entry["trunk_direction_difference_deg"] = jsonable(
+            {c.sensor_id: c.trunk_direction_deg for c in t.cameras})
     summary["clock_offsets"] = jsonable(clock_summary(trials, ctx.on_untrusted))
     parameters = {
         "options": {**asdict(opts), "jobs": jobs, "variants": list(variants),
@@ -433,11 +439,17 @@ def _result(ctx: RunContext, session: Session, trials: list[TrialResult], config
         "marker_set": str(session.marker_set),
         "subject": session.subject,
     }
+    # Table 2 in both frames whatever --frame says (the body frame magnifies a trunk
+    # direction difference at the distal joints: docs/reference.md)
+    by_frame = {f: tables["table2"] if f == opts.frame else joint_table(trials, f)
+                for f in ("body", "world")}
     return RunResult(
         table2=tables["table2"], table3=tables["table3"],
         improvements=tables["improvements"], table2_by_trial=tables["table2_by_trial"],
         table3_by_trial=tables["table3_by_trial"], lengths=tables["lengths"],
-        trials=trials, summary=summary, parameters=parameters,
+        trials=trials, summary=summary, parameters=parameters, table2_by_frame=by_frame,
+        improvements_world=(tables["improvements"] if opts.frame == "world"
+                            else improvements_table(trials, by_frame["world"])),
     )
 
 

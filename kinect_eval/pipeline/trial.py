@@ -45,6 +45,7 @@ from kinect_eval.errors import (
 from kinect_eval.evaluation.evaluate import (
     joint_errors_m,
     segment_errors_m,
+    trunk_direction_difference_deg,
 )
 from kinect_eval.fusion.engine import (
     DEFAULT_VARIANTS,
@@ -448,12 +449,16 @@ def _prepare_trial(ctx: RunContext, trial_index: int, at: _Where) -> TrialPrep:
         names = list(ref.names)
         est = rec.canonical(names)
         rot, tr = to_mocap[sid]
+        est_world = apply_transform(est, rot, tr)
         # stored as float32 (ERROR_DTYPE): the statistics are accumulated in float64
         by_frame = {
             "body": joint_errors_m(est, names, ref_at.positions_m, ref_at.names,
                                    frame="body").astype(ERROR_DTYPE),
-            "world": joint_errors_m(apply_transform(est, rot, tr), names, ref_at.positions_m,
+            "world": joint_errors_m(est_world, names, ref_at.positions_m,
                                     ref_at.names, frame="world").astype(ERROR_DTYPE)}
+        trunk = _mean_max(trunk_direction_difference_deg(est_world, names, ref_at.positions_m,
+                                                         ref_at.names))
+        del est_world
         err = by_frame[opts.frame]
         lengths, seg_err = (a.astype(ERROR_DTYPE) for a in
                             segment_errors_m(est, names, ref_at.positions_m, ref_at.names))
@@ -463,7 +468,7 @@ def _prepare_trial(ctx: RunContext, trial_index: int, at: _Where) -> TrialPrep:
             joint_err_m=err, seg_len_m=lengths, seg_err_m=seg_err, offset_s=off[0],
             offset_source=off[1], offset_quality=off[2], offset_trusted=off[3],
             n_frames=rec.n_frames, offset_info=loaded.clock_offsets[sid].as_dict(),
-            joint_err_by_frame=by_frame,
+            joint_err_by_frame=by_frame, trunk_direction_deg=trunk,
         ))
     t = timed(timings, "raw", t)
 
@@ -513,6 +518,15 @@ def _prepare_trial(ctx: RunContext, trial_index: int, at: _Where) -> TrialPrep:
         reference_seg_len_m=np.stack([ref_len[sg] for sg in SEGMENTS],
                                      axis=1).astype(ERROR_DTYPE),
     )
+
+
+def _mean_max(values: np.ndarray) -> dict[str, float]:
+    """``{"mean", "max"}`` of the finite ``values`` (NaN when there is none)."""
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    if not v.size:
+        return {"mean": float("nan"), "max": float("nan")}
+    return {"mean": float(v.mean()), "max": float(v.max())}
 
 
 def chosen_sensors(sensors: Sequence[Any], sensor_model: str,

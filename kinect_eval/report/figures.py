@@ -40,7 +40,8 @@ __all__ = ["A4_LANDSCAPE", "FIG4_TITLE", "LENGTH_SD_CAPTION", "MODEL_HUES", "PAP
            "figure4_segment_lengths", "flatten_for_text", "header_label", "improvements_rows",
            "joint_error_bars", "joint_errors_figure", "overview_lines", "paper_table3_columns",
            "paper_table_pages", "robustness_rows", "series_colour", "swap_counts",
-           "write_report_pdf", "write_robustness_pdf"]
+           "totals_rows", "trunk_rows", "trunk_summary_line", "write_report_pdf",
+           "write_robustness_pdf"]
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -741,39 +742,68 @@ def swap_counts(summary: Mapping[str, Any]) -> dict[str, dict[str, tuple[int, in
     return out
 
 
+def totals_rows(table2: pd.DataFrame, table3: pd.DataFrame,
+                table2_by_frame: Mapping[str, pd.DataFrame] | None = None,
+                frame: str = "body") -> list[list[str]]:
+    """The first page's totals (pure, for tests): per sensor model and column, the Table 2
+    total in the body frame and in the world frame side by side (``table2_by_frame``; the
+    run's ``frame`` from ``table2`` when a frame is missing there), the Table 3 total and the
+    frames of Table 2."""
+    frames = {"body": None, "world": None} | dict(table2_by_frame or {})
+    frames[frame] = frames.get(frame) if frames.get(frame) is not None else table2
+    t2 = {f: _totals(cell_map(t, "joint")) if t is not None else {} for f, t in frames.items()}
+    t3 = _totals(cell_map(table3, "segment"))
+    models = set(t3) | {m for t in t2.values() for m in t}
+    body: list[list[str]] = []
+    for m in model_order(models):
+        cols = ordered_columns(set(t3.get(m, {})) | {c for t in t2.values()
+                                                      for c in t.get(m, {})})
+        for c in cols:
+            a, w = (t2[f].get(m, {}).get(c) for f in ("body", "world"))
+            b = t3.get(m, {}).get(c)
+            n = t2[frame].get(m, {}).get(c)
+            body.append([MODEL_LABELS.get(m, m), column_label(c),
+                         fmt_cell(a[0], a[1], 0) if a else "–",
+                         fmt_cell(w[0], w[1], 0) if w else "–",
+                         fmt_cell(b[0], b[1], 0) if b else "–",
+                         str(int(n[2])) if n and len(n) > 2 else "–"])
+    return body
+
+
 def _overview_figure(summary: Mapping[str, Any], table2: pd.DataFrame, table3: pd.DataFrame,
-                     tool: str) -> Figure:
+                     tool: str, table2_by_frame: Mapping[str, pd.DataFrame] | None = None
+                     ) -> Figure:
     fig = _new_figure()
     fig.text(0.03, 0.95, f"kinect-eval report: session {summary.get('session', '?')}",
              fontsize=15, weight="bold")
     fig.text(0.03, 0.925, "Kinect skeletons against optical motion capture, and their fusion "
              f"(reproducing Colombel et al. 2020). kinect-eval {tool}".rstrip(), fontsize=9)
     y = 0.885
-    for ln in overview_lines(summary):
+    lines = overview_lines(summary)
+    trunk = trunk_summary_line(summary)
+    if trunk:
+        lines.append(trunk)
+    for ln in lines:
         for part in _wrap(ln, 175):
             fig.text(0.03, y, part, fontsize=8.5)
             y -= 0.021
         y -= 0.006
-    # the two tables' totals side by side
-    t2 = _totals(cell_map(table2, "joint"))
-    t3 = _totals(cell_map(table3, "segment"))
-    body: list[list[str]] = []
-    for m in model_order(set(t2) | set(t3)):
-        cols = ordered_columns(set(t2.get(m, {})) | set(t3.get(m, {})))
-        for c in cols:
-            a = t2.get(m, {}).get(c)
-            b = t3.get(m, {}).get(c)
-            body.append([MODEL_LABELS.get(m, m), column_label(c),
-                         fmt_cell(a[0], a[1], 0) if a else "–",
-                         fmt_cell(b[0], b[1], 0) if b else "–",
-                         str(int(a[2])) if a and len(a) > 2 else "–"])
-    fig.text(0.03, y - 0.01, "Totals of Table 2 (joint-centre error) and Table 3 (segment-"
-             "length error), mean ± SD [mm]", fontsize=10, weight="bold")
-    header = [("Sensor", 1), ("Column", 1), ("Table 2 total [mm]", 1),
-              ("Table 3 total [mm]", 1), ("frames (Table 2)", 1)]
+    # the totals side by side: Table 2 in both frames, Table 3
+    frame = str(summary.get("frame", "body"))
+    body = totals_rows(table2, table3, table2_by_frame, frame)
+    fig.text(0.03, y - 0.01, "Totals of Table 2 (joint-centre error) in both frames and of "
+             "Table 3 (segment-length error), mean ± SD [mm]", fontsize=10, weight="bold")
+    y -= 0.02
+    fig.text(0.03, y - 0.01, "Body frame: each skeleton in its own (the paper's); world frame: "
+             "the camera registered to the mocap. The tables that follow are in the "
+             f"{frame} frame; the world-frame Table 2 is table2_joint_errors_world.csv.",
+             fontsize=8)
+    header = [("Sensor", 1), ("Column", 1), ("Table 2 total,\nbody frame [mm]", 1),
+              ("Table 2 total,\nworld frame [mm]", 1), ("Table 3 total [mm]", 1),
+              ("frames (Table 2)", 1)]
     room = y - 0.05 - 0.2
-    row_h = min(0.024, room / (len(body) + 2)) if body else 0.024
-    y = _draw_grid(fig, top=y - 0.045, col_x=[0.03, 0.20, 0.36, 0.52, 0.68, 0.80],
+    row_h = min(0.024, room / (len(body) + 3)) if body else 0.024
+    y = _draw_grid(fig, top=y - 0.05, col_x=[0.03, 0.18, 0.33, 0.48, 0.63, 0.77, 0.89],
                    header_rows=[header], body=body, row_h=row_h,
                    fontsize=7.5 if len(body) > 14 else 8.5)
     fig.text(0.03, y - 0.015, "Conclusion", fontsize=10, weight="bold")
@@ -784,6 +814,68 @@ def _overview_figure(summary: Mapping[str, Any], table2: pd.DataFrame, table3: p
             y -= 0.021
     fig.text(0.03, 0.02, "The raw run summary, the parameters and the versions are in the "
              "appendix at the end.", fontsize=7.5, style="italic")
+    return fig
+
+
+def trunk_rows(summary: Mapping[str, Any]) -> list[list[str]]:
+    """Per trial and camera, the trunk-direction difference to the mocap (degrees, mean and
+    max over the trial; ``run.json`` per trial ``trunk_direction_difference_deg``), for the
+    report's page (pure, for tests)."""
+    out = []
+    for tr in summary.get("per_trial", []) or []:
+        for sid, v in (tr.get("trunk_direction_difference_deg") or {}).items():
+            if not isinstance(v, Mapping):
+                continue
+            mean, mx = v.get("mean"), v.get("max")
+            out.append([str(tr.get("trial", "?")), str(tr.get("task", "")), str(sid),
+                        f"{mean:.1f}" if isinstance(mean, int | float) else "n/a",
+                        f"{mx:.1f}" if isinstance(mx, int | float) else "n/a"])
+    return out
+
+
+def trunk_summary_line(summary: Mapping[str, Any]) -> str:
+    """One first-page line: the range over trials and cameras of the mean trunk-direction
+    difference to the mocap, and its largest maximum (empty when none was recorded)."""
+    means, maxes = [], []
+    for tr in summary.get("per_trial", []) or []:
+        for v in (tr.get("trunk_direction_difference_deg") or {}).values():
+            if isinstance(v, Mapping) and isinstance(v.get("mean"), int | float):
+                means.append(float(v["mean"]))
+                if isinstance(v.get("max"), int | float):
+                    maxes.append(float(v["max"]))
+    if not means:
+        return ""
+    return (f"Trunk direction (spine base to neck) against the mocap's, world frame: mean "
+            f"{min(means):.1f} to {max(means):.1f}° over trials and cameras, at most "
+            f"{max(maxes):.1f}°. In the body frame a trunk difference of a few degrees moves "
+            "the distal joints by centimetres (docs/reference.md); the per-trial numbers are "
+            "on the page after the tables.")
+
+
+def _trunk_figure(summary: Mapping[str, Any]) -> Figure | None:
+    """A page of :func:`trunk_rows` (None when the summary has none)."""
+    rows = trunk_rows(summary)
+    if not rows:
+        return None
+    fig = _new_figure()
+    fig.text(0.03, 0.95, "Trunk direction against the mocap, per trial and camera",
+             fontsize=12, weight="bold")
+    for k, part in enumerate(_wrap(
+            "The angle between the camera's spine base -> neck direction and the mocap's, "
+            "both in the world (mocap) frame after the camera's registration, mean and max "
+            "over the trial's frames [deg]. The body frame of Table 2 hangs on that direction: "
+            "a difference of d degrees at a joint r metres from the spine base moves it by "
+            "about r x d x pi / 180 in the body frame (0.9 m and 3°: 47 mm), whatever the "
+            "camera's limb error. Compare with the world-frame totals on the first page.", 170)):
+        fig.text(0.03, 0.915 - 0.022 * k, part, fontsize=8.5)
+    per_page = 30
+    header = [("Trial", 1), ("Task", 1), ("Camera", 1), ("mean [deg]", 1), ("max [deg]", 1)]
+    _draw_grid(fig, top=0.82, col_x=[0.03, 0.25, 0.40, 0.55, 0.70, 0.85],
+               header_rows=[header], body=rows[:per_page],
+               row_h=min(0.024, 0.7 / (min(len(rows), per_page) + 2)), fontsize=8.0)
+    if len(rows) > per_page:
+        fig.text(0.03, 0.03, f"{len(rows) - per_page} more rows in run.json (summary.per_trial."
+                 "trunk_direction_difference_deg)", fontsize=7.5, style="italic")
     return fig
 
 
@@ -815,6 +907,7 @@ def write_report_pdf(
     parameters: Mapping[str, Any],
     versions: Mapping[str, Any],
     lengths: pd.DataFrame | None = None,
+    table2_by_frame: Mapping[str, pd.DataFrame] | None = None,
 ) -> None:
     """One multi-page PDF, written atomically:
 
@@ -833,7 +926,7 @@ def write_report_pdf(
     t3 = paper_table3_columns(cell_map(table3, "segment"))
     figs: list[Figure] = []
     tool = str(versions.get("kinect_eval", ""))
-    figs.append(_overview_figure(summary, table2, table3, tool))
+    figs.append(_overview_figure(summary, table2, table3, tool, table2_by_frame))
     figs += _table_figures(
         paper_table_pages(t2, [*RETAINED_JOINTS, "total"], title="Table 2: joint-centre error"),
         TABLE2_CAPTION, "Joint")
@@ -847,6 +940,9 @@ def write_report_pdf(
             paper_table_pages(tsd, [*SEGMENTS, "total"], title="Segment-length SD over time"),
             LENGTH_SD_CAPTION, "Segment")
     figs.append(_improvements_figure(improvements))
+    trunk = _trunk_figure(summary)
+    if trunk is not None:
+        figs.append(trunk)
     if lengths is not None:
         figs.append(figure4(lengths))
         figs.append(joint_errors_figure(table2))

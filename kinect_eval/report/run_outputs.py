@@ -59,6 +59,12 @@ def write_run_outputs(result: RunResult, session: Session, stage: Path, timings:
         "table2_by_task.csv": by_task(result.table2_by_trial, "joint"),
         "table3_by_task.csv": by_task(result.table3_by_trial, "segment"),
     }
+    # the world frame beside the body frame, whatever --frame says; Table 3 (segment
+    # lengths) does not depend on the frame, so it has no world copy
+    if "world" in result.table2_by_frame:
+        csv["table2_joint_errors_world.csv"] = result.table2_by_frame["world"]
+    if result.improvements_world is not None:
+        csv["improvements_world.csv"] = result.improvements_world
     for name, df in csv.items():
         df.to_csv(stage / name, index=False, float_format="%.3f")
     t = timed(timings, "write_tables", t)
@@ -78,6 +84,7 @@ def write_run_outputs(result: RunResult, session: Session, stage: Path, timings:
         stage / "report.pdf", table2=result.table2, table3=result.table3,
         improvements=result.improvements, figure_pngs=(), summary=result.summary,
         parameters=result.parameters, versions=vers, lengths=result.lengths,
+        table2_by_frame=result.table2_by_frame,
     )
     t = timed(timings, "pdf", t)
     step(3)
