@@ -15,6 +15,11 @@ kept) and estimates them, none given, within the protocol's window (``[alignment
 .max_offset_s``): each camera alone, and the Azure chain as one sync group (joint estimate).
 Each row holds what the trust rule needs (found, interval, peak correlation, second peak,
 motion energy) and the error against the truth, so that rules can be compared offline.
+
+The stress profile ``short_episodes`` (episodes of 2-3 s with one repetition, each device cut
+on its own) draws its offsets in ±0.5 s and estimates them in a window widened to ±0.6 s, as
+a user of such recordings would (``--max-offset-s``): :data:`PROFILE_OFFSETS`. Its offsets
+beyond the protocol's window are the point: found when the window is widened.
 """
 
 from __future__ import annotations
@@ -32,6 +37,9 @@ import pandas as pd
 
 FRAME_S = 1.0 / 30.0
 OFFSET_RANGE_S = 0.25
+#: profile -> (offsets redrawn uniformly within ± this (s), search window (s)); others: the
+#: default range and the protocol's window
+PROFILE_OFFSETS: dict[str, tuple[float, float]] = {"short_episodes": (0.5, 0.6)}
 
 
 def _seeds(text: str) -> list[int]:
@@ -56,9 +64,10 @@ def _protocol(profile: str) -> Any:
         raise SystemExit(f"profile {profile!r}: this simulator has no stress profiles") from None
 
 
-def redraw_offsets(arrays: Any, trial: Any, rng: np.random.Generator) -> dict[str, Any]:
-    """Camera recordings of ``trial`` with clock offsets redrawn in ±0.25 s (Kinect 2: one per
-    camera; a shared-clock model: one for all its cameras, relative delays kept). Returns
+def redraw_offsets(arrays: Any, trial: Any, rng: np.random.Generator,
+                   range_s: float = OFFSET_RANGE_S) -> dict[str, Any]:
+    """Camera recordings of ``trial`` with clock offsets redrawn in ±``range_s`` (Kinect 2: one
+    per camera; a shared-clock model: one for all its cameras, relative delays kept). Returns
     ``{sensor: (SkeletonRecording, true_offset_s)}``."""
     from kinect_eval.recordings import SkeletonRecording
 
@@ -70,10 +79,10 @@ def redraw_offsets(arrays: Any, trial: Any, rng: np.random.Generator) -> dict[st
         ct = trial.cameras[s.id]
         if m.clock_shared:
             if s.model not in shared:
-                shared[s.model] = float(rng.uniform(-OFFSET_RANGE_S, OFFSET_RANGE_S)) - ct.offset_s
+                shared[s.model] = float(rng.uniform(-range_s, range_s)) - ct.offset_s
             delta = shared[s.model]
         else:
-            delta = float(rng.uniform(-OFFSET_RANGE_S, OFFSET_RANGE_S)) - ct.offset_s
+            delta = float(rng.uniform(-range_s, range_s)) - ct.offset_s
         rec = SkeletonRecording(sensor_model=s.model, layout=ct.layout, time_s=ct.time_s + delta,
                                 positions_m=ct.positions_m, state=ct.state,
                                 has_state=m.has_state)
@@ -98,17 +107,19 @@ def estimates_for_seed(seed: int, profile: str = "protocol") -> list[dict[str, A
 
     proto = _protocol(profile)
     window = float(read_toml(proto.path).get("alignment", {}).get("max_offset_s", 1.0))
+    range_s, window = PROFILE_OFFSETS.get(profile, (OFFSET_RANGE_S, window))
     arrays = simulate_arrays(proto, seed, with_markers=False)
     loose = {"max_ci_halfwidth_s": np.inf, "min_quality": -np.inf, "min_peak_margin": -np.inf,
              "min_motion": -np.inf}
     rows: list[dict[str, Any]] = []
     for k, tr in enumerate(arrays.trials):
         rng = np.random.default_rng([seed, k, 16])
-        recs = redraw_offsets(arrays, tr, rng)
+        recs = redraw_offsets(arrays, tr, rng, range_s)
         ref = JointCentres(names=tuple(TRUTH_JOINTS), time_s=tr.mocap_time_s,
                            positions_m=tr.truth.joints_m, frame="mocap", source="truth")
         pairs = {sid: alignment_pair(ref, rec) for sid, (rec, _) in recs.items()}
-        base = {"seed": seed, "task": tr.timing.task, "profile": profile}
+        base = {"seed": seed, "task": tr.timing.task, "profile": profile, "window_s": window,
+                "duration_s": float(tr.timing.duration_s)}
         for s in proto.sensors:
             est = estimate_joint_offset([pairs[s.id]], max_lag_s=window, **loose)
             rows.append(_row({**base, "unit": f"{s.model} camera", "sensors": s.id}, est,
@@ -205,8 +216,12 @@ def table(df: pd.DataFrame, rule: dict[str, float]) -> str:
             f"| {profile} | {task} | {unit} | {len(g)} | 0 | – | – | – | {pct(_within(uf))} "
             f"({len(u) - len(uf)} not found) | {med(uf['abs_ms'])} |")
     tr = df[df["trusted"]]
-    lines.append(f"| **all** | | | {len(df)} | {len(tr)} | **{_within(tr).mean():.1%}** | "
-                 f"{tr['abs_ms'].median():.1f} | {tr['abs_ms'].max():.1f} | | |")
+    found = df[df["found"].astype(bool) & ~df["trusted"]]
+    lines.append(f"| **all** | | | {len(df)} | {len(tr)} ({len(tr) / max(len(df), 1):.0%} "
+                 f"trusted) | **{_within(tr).mean():.1%}** | "
+                 f"{tr['abs_ms'].median():.1f} | {tr['abs_ms'].max():.1f} | "
+                 f"{_within(found).mean():.0%} ({int((~df['found'].astype(bool)).sum())} "
+                 f"not found) | {found['abs_ms'].median():.1f} |")
     return "\n".join(lines)
 
 

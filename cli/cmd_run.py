@@ -161,12 +161,16 @@ def command(session_dir: Path, out_dir: Path | None, frame: str, jobs: int | Non
                    f"{r['sd_mm']:5.1f} mm")
     for trial in result.trials:
         for cam in trial.cameras:
+            why = str(cam.offset_info.get("reason", ""))
             if cam.offset_source == "not found":
+                # the reason says whether a wider --max-offset-s can help
                 click.echo(f"warning: trial {trial.trial_id}, sensor {cam.sensor_id}: no clock "
-                           "offset found within the search window; raw clocks used; give it "
-                           "in the manifest (time_offsets_s) if you know it", err=True)
+                           f"offset found; raw clocks used ({why or 'no reason recorded'})",
+                           err=True)
             elif cam.offset_source == "estimated" and not cam.offset_trusted:
+                ci = cam.offset_info.get("ci_s") or [float("nan")] * 2
                 click.echo(f"warning: trial {trial.trial_id}, sensor {cam.sensor_id}: the "
-                           f"estimated clock offset {cam.offset_s * 1000:+.1f} ms is not "
-                           f"trustworthy (correlation {cam.offset_quality:.2f}); give it in "
-                           "the manifest (time_offsets_s) if you know it", err=True)
+                           f"estimated clock offset {cam.offset_s * 1000:+.1f} ms (95 % "
+                           f"interval {ci[0] * 1000:+.0f} to {ci[1] * 1000:+.0f} ms) is not "
+                           f"trustworthy ({why or f'correlation {cam.offset_quality:.2f}'}); "
+                           "give it in the manifest (time_offsets_s) if you know it", err=True)

@@ -26,11 +26,11 @@ import numpy as np
 from kinect_eval.errors import CalibrationError
 from kinect_eval.recordings import JointCentres, SkeletonRecording
 
-__all__ = ["AlignmentPair", "FEATURE_CHANNELS", "FEATURE_JOINTS", "MOTION_JOINTS",
-    "OffsetEstimate", "TRUST_MAX_CI_HALFWIDTH_S", "TRUST_MIN_MOTION", "TRUST_MIN_PEAK_MARGIN",
-    "TRUST_MIN_QUALITY", "alignment_pair", "estimate_joint_offset", "estimate_offset",
-    "estimate_offset_between", "interpolate", "match_frames", "motion_features", "motion_signal",
-    "resample"]
+__all__ = ["ANGLE_CHANNELS", "AlignmentPair", "FEATURE_CHANNELS", "FEATURE_JOINTS",
+    "MOTION_JOINTS", "OffsetEstimate", "SHORT_EPISODE_S", "TRUST_MAX_CI_HALFWIDTH_S",
+    "TRUST_MIN_MOTION", "TRUST_MIN_PEAK_MARGIN", "TRUST_MIN_QUALITY", "alignment_pair",
+    "estimate_joint_offset", "estimate_offset", "estimate_offset_between", "interpolate",
+    "match_frames", "motion_features", "motion_signal", "resample"]
 
 #: Joints whose speeds make the default motion signal: the pelvis and both wrists.
 MOTION_JOINTS: tuple[str, ...] = ("spine_base", "wrist_l", "wrist_r")
@@ -209,13 +209,22 @@ def _running_median(x: np.ndarray, width: int) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- features
+#: A camera recording spanning less than this (s) is a short episode: its motion features
+#: add :data:`ANGLE_CHANNELS` (:func:`alignment_pair`).
+SHORT_EPISODE_S = 6.0
+
 #: Joints the motion features are built from (those present in both recordings are used).
 FEATURE_JOINTS: tuple[str, ...] = ("spine_base", "head", "wrist_l", "wrist_r", "ankle_l",
-                                   "ankle_r")
+                                   "ankle_r", "neck", "shoulder_l", "shoulder_r", "elbow_l",
+                                   "elbow_r", "hip_l", "hip_r", "knee_l", "knee_r")
+
+_KNEES = ("hip_l", "knee_l", "ankle_l", "hip_r", "knee_r", "ankle_r")
+_ELBOWS = ("shoulder_l", "elbow_l", "wrist_l", "shoulder_r", "elbow_r", "wrist_r")
+_HIPS = ("spine_base", "neck", "hip_l", "knee_l", "spine_base", "neck", "hip_r", "knee_r")
 
 #: The channels of :func:`motion_features`: name, kind, joints. Every channel is invariant to
-#: the sensor's position, orientation and axis convention (speeds and distances), does not
-#: depend on a calibration, and is symmetric in left and right (a Kinect 2 that swaps the
+#: the sensor's position, orientation and axis convention (speeds, distances and angles), does
+#: not depend on a calibration, and is symmetric in left and right (a Kinect 2 that swaps the
 #: sides of the body gives the same channel).
 FEATURE_CHANNELS: tuple[tuple[str, str, tuple[str, ...]], ...] = (
     ("speed:spine_base", "speed", ("spine_base",)),
@@ -227,6 +236,22 @@ FEATURE_CHANNELS: tuple[tuple[str, str, tuple[str, ...]], ...] = (
     ("dist:wrists-spine_base", "dist2", ("spine_base", "wrist_l", "wrist_r")),
     ("dist:head-ankles", "mid", ("head", "ankle_l", "ankle_r")),
     ("asym:head-ankles", "asym", ("head", "ankle_l", "ankle_r")),
+)
+
+#: Channels added on a short episode (:data:`SHORT_EPISODE_S`): the joint angles (knee and
+#: elbow flexion, hip flexion against the trunk, left plus right; radians) and their angular
+#: speeds (rad/s). They carry one squat, one step or one arm raise as one swing, not the two
+#: humps of a speed, and do not depend on where each skeleton puts its joint centres along a
+#: segment, so an episode with a single repetition has one clear best lag. On the protocol's
+#: long trials they move the estimates by 2.6 ms (median) without making them better
+#: (docs/calibration.md), so longer recordings keep :data:`FEATURE_CHANNELS` alone.
+ANGLE_CHANNELS: tuple[tuple[str, str, tuple[str, ...]], ...] = (
+    ("angle:knees", "angle", _KNEES),
+    ("angle:elbows", "angle", _ELBOWS),
+    ("angle:hips", "vangle", _HIPS),
+    ("angspeed:knees", "angspeed", _KNEES),
+    ("angspeed:elbows", "angspeed", _ELBOWS),
+    ("angspeed:hips", "vangspeed", _HIPS),
 )
 
 
@@ -249,16 +274,45 @@ def _speeds(p: np.ndarray, t: np.ndarray, k: int) -> np.ndarray:
     return out
 
 
+def _side_angles(p: np.ndarray, cols: Sequence[int], vectors: bool) -> np.ndarray:
+    """``(N, 2)`` angles (rad) of the left and the right side. ``vectors=False``: the angle
+    at the middle joint of each triple ``(a, b, c)`` of ``cols`` (between ``a - b`` and
+    ``c - b``); ``True``: between the vectors ``j1 - j0`` and ``j3 - j2`` of each quadruple."""
+    n = 4 if vectors else 3
+    out = []
+    for side in (cols[:n], cols[n:]):
+        if vectors:
+            u, w = p[:, side[1]] - p[:, side[0]], p[:, side[3]] - p[:, side[2]]
+        else:
+            u, w = p[:, side[0]] - p[:, side[1]], p[:, side[2]] - p[:, side[1]]
+        with np.errstate(invalid="ignore"):
+            out.append(np.arctan2(np.linalg.norm(np.cross(u, w), axis=1),
+                                  np.sum(u * w, axis=1)))
+    return np.stack(out, axis=1)
+
+
+def _angular_speed(a: np.ndarray, t: np.ndarray, k: int) -> np.ndarray:
+    """``|da/dt|`` ``(N, ...)`` (rad/s) by central differences over ``k`` frames each side
+    (NaN at the ends)."""
+    n = t.size
+    out = np.full(a.shape, np.nan)
+    dtt = (t[2 * k:] - t[: n - 2 * k]).reshape((-1,) + (1,) * (a.ndim - 1))
+    out[k: n - k] = np.abs(a[2 * k:] - a[: n - 2 * k]) / dtt
+    return out
+
+
 def motion_features(
     positions_m: np.ndarray,
     names: Sequence[str],
     time_s: np.ndarray,
     *,
     smooth_s: float = 0.1,
+    angles: bool = False,
 ) -> tuple[np.ndarray, tuple[str, ...]]:
     """Motion features ``(N, C)`` and their channel names, for clock-offset estimation.
 
-    The channels of :data:`FEATURE_CHANNELS` whose joints are all in ``names``: joint speeds
+    The channels of :data:`FEATURE_CHANNELS` (and of :data:`ANGLE_CHANNELS` with ``angles``:
+    joint angles and their speeds, same smoothing) whose joints are all in ``names``: joint speeds
     (m/s; central differences over about ``smooth_s`` seconds, running median over the same
     span against one-frame glitches; left and right summed) and distances between joints that
     are not segment ends (m: wrist to wrist, ankle to ankle, wrists to pelvis, head to the
@@ -270,7 +324,8 @@ def motion_features(
     t = np.asarray(time_s, dtype=float)
     _check_increasing(t, "motion_features")
     names = list(names)
-    chans = [c for c in FEATURE_CHANNELS if all(j in names for j in c[2])]
+    chans = [c for c in FEATURE_CHANNELS + (ANGLE_CHANNELS if angles else ())
+             if all(j in names for j in c[2])]
     if not chans:
         raise CalibrationError(
             f"motion features need joints among {list(FEATURE_JOINTS)}; have {names}"
@@ -292,6 +347,12 @@ def motion_features(
     for c, (_name, kind, js) in enumerate(chans):
         if kind == "speed":
             out[:, c] = sum(speed[:, col(j)] for j in js)
+            continue
+        if kind in ("angle", "vangle", "angspeed", "vangspeed"):
+            v = _side_angles(p, [col(j) for j in js], kind.startswith("v"))  # (N, 2) rad
+            if kind.endswith("speed"):
+                v = _angular_speed(v, t, k)
+            out[:, c] = _running_median(v, 2 * k + 1).sum(axis=1)
             continue
         if kind == "dist":
             v = dist(js[0], js[1])
@@ -394,6 +455,10 @@ def _check_pair(pr: AlignmentPair) -> AlignmentPair:
     return AlignmentPair(tr, fr, tc, fc)
 
 
+def _span_s(t: np.ndarray) -> float:
+    return float(t[-1] - t[0]) if t.size > 1 else 0.0
+
+
 def _pair_stats(pr: AlignmentPair, offsets: np.ndarray, block_s: float) -> np.ndarray:
     """Per offset, channel and block of camera samples: ``(n, Σx, Σy, Σx², Σy², Σxy)`` of the
     camera features ``x`` and the reference features ``y`` interpolated (linearly, never
@@ -429,11 +494,11 @@ def _pearson(s: np.ndarray, min_n: float) -> np.ndarray:
 
 
 def _curve(stats: Sequence[np.ndarray], weights: Sequence[np.ndarray] | None,
-           min_n: float) -> np.ndarray:
+           min_n: Sequence[float]) -> np.ndarray:
     """Correlation against offset: the mean over pairs and channels of the Pearson
     correlation. ``stats[p]`` ``(D, C, B, 6)``; ``weights[p]`` ``(K, B)`` block counts of
-    ``K`` bootstrap replicates (None: every block once). Returns ``(K, D)`` (K = 1 without
-    weights)."""
+    ``K`` bootstrap replicates (None: every block once); ``min_n[p]`` the fewest samples a
+    correlation of pair ``p`` needs. Returns ``(K, D)`` (K = 1 without weights)."""
     total = None
     count = None
     for p, st in enumerate(stats):
@@ -441,7 +506,7 @@ def _curve(stats: Sequence[np.ndarray], weights: Sequence[np.ndarray] | None,
             s = st.sum(axis=2)[None]  # (1, D, C, 6)
         else:
             s = np.tensordot(weights[p], st, axes=([1], [2]))  # (K, D, C, 6)
-        r = _pearson(s, min_n)  # (K, D, C)
+        r = _pearson(s, min_n[p])  # (K, D, C)
         fin = np.isfinite(r)
         rs = np.where(fin, r, 0.0).sum(axis=2)
         cs = fin.sum(axis=2)
@@ -469,13 +534,131 @@ def _refine(c: np.ndarray, k: np.ndarray) -> np.ndarray:
     return np.where(interior & np.isfinite(frac), np.clip(frac, -0.5, 0.5), 0.0)
 
 
+@dataclass(frozen=True)
+class _Grid:
+    """The candidate offsets and how each pair is cut and counted (see
+    :func:`estimate_joint_offset`)."""
+
+    offsets: np.ndarray      # (D,) s, exactly spanning [-max_lag_s, +max_lag_s]
+    step_s: float
+    block_s: list[float]     # per pair
+    min_n: list[float]       # per pair: samples a correlation needs
+    min_overlap_s: float     # the smallest of the pairs' overlaps asked for (s)
+
+
+def _grid(prs: Sequence[AlignmentPair], max_lag_s: float, grid_step_s: float | None,
+          min_overlap_s: float, min_overlap_fraction: float, block_s: float,
+          min_blocks: int) -> _Grid:
+    """The offset grid; per pair the bootstrap block (``block_s``, shortened so that the
+    camera recording has at least ``min_blocks`` blocks) and the overlap a correlation needs
+    (``min_overlap_s``, at most ``min_overlap_fraction`` of the camera recording's span)."""
+    step = grid_step_s
+    if step is None:
+        step = 0.25 * min(float(np.median(np.diff(p.cam_time_s))) for p in prs)
+    if not step > 0:
+        raise ValueError(f"grid step must be > 0, got {step}")
+    n_grid = max(3, int(np.ceil(2.0 * max_lag_s / step)) + 1)
+    offsets = np.linspace(-max_lag_s, max_lag_s, n_grid)
+    blocks, min_n, overlaps = [], [], []
+    for p in prs:
+        span = _span_s(p.cam_time_s)
+        period = float(np.median(np.diff(p.cam_time_s)))
+        overlap = min(min_overlap_s, min_overlap_fraction * span)
+        overlaps.append(overlap)
+        min_n.append(max(3.0, overlap / period))
+        blocks.append(max(min(block_s, span / max(min_blocks, 1)), period))
+    return _Grid(offsets, float(offsets[1] - offsets[0]), blocks, min_n, min(overlaps))
+
+
+def _motion_energy(prs: Sequence[AlignmentPair]) -> float:
+    """The largest, over pairs and channels, of the smaller of the two sides' SDs."""
+    energies = []
+    for p in prs:
+        for ch in range(p.ref_features.shape[1]):
+            a, b = p.ref_features[:, ch], p.cam_features[:, ch]
+            if np.isfinite(a).sum() > 1 and np.isfinite(b).sum() > 1:
+                energies.append(min(float(np.nanstd(a)), float(np.nanstd(b))))
+    return float(np.max(energies)) if energies else float("nan")
+
+
+def _second_peak(c: np.ndarray, k: int) -> float:
+    """The highest local maximum of ``c`` outside the main lobe around ``k`` (NaN: none)."""
+    lobe = _lobe(c, k)
+    others = [float(c[i]) for i in range(1, c.size - 1)
+              if not (lobe[0] <= i <= lobe[1]) and c[i] >= c[i - 1] and c[i] >= c[i + 1]
+              and np.isfinite(c[i])]
+    return max(others) if others else float("nan")
+
+
+def _bootstrap_ci(stats: Sequence[np.ndarray], grid: _Grid, n_boot: int, ci_level: float,
+                  seed: int) -> tuple[float, float]:
+    """The central ``ci_level`` of the peaks of ``n_boot`` replicates that resample every
+    pair's blocks with replacement (all pairs' blocks pooled); an edge peak counts as the
+    edge."""
+    rng = np.random.default_rng(seed)
+    sizes = [st.shape[2] for st in stats]
+    n_total = int(sum(sizes))
+    counts = rng.multinomial(n_total, np.full(n_total, 1.0 / n_total), size=n_boot).astype(float)
+    wts = np.split(counts, np.cumsum(sizes)[:-1], axis=1)
+    cb = _curve(stats, wts, grid.min_n)
+    cb = np.where(np.isfinite(cb), cb, -np.inf)
+    kb = np.argmax(cb, axis=1)
+    ob = grid.offsets[kb] + _refine(cb, kb) * grid.step_s
+    ob = np.where(np.isfinite(cb.max(axis=1)), ob, np.nan)
+    ob = np.where(np.isfinite(ob), ob, grid.offsets[kb])
+    alpha = 0.5 * (1.0 - ci_level)
+    lo, hi = (float(x) for x in np.quantile(ob, [alpha, 1.0 - alpha]))
+    return lo, hi
+
+
+def _distrust(energy: float, peak: float, second: float, half_s: float, *,
+              max_ci_halfwidth_s: float, min_quality: float, min_peak_margin: float,
+              min_motion: float) -> list[str]:
+    """Why an estimate found is not trustworthy (the trust rule); empty: trustworthy."""
+    reasons = []
+    if not np.isfinite(energy) or energy < min_motion:
+        reasons.append(f"too little motion (signal std {energy:.3g} < {min_motion:g}): a "
+                       "static trial?")
+    if peak < min_quality:
+        reasons.append(f"weak correlation peak ({peak:.2f} < {min_quality:g})")
+    if np.isfinite(second) and peak - second < min_peak_margin:
+        reasons.append(f"ambiguous peak: another lag correlates almost as well ({second:.2f} "
+                       f"vs {peak:.2f})")
+    if half_s > max_ci_halfwidth_s:
+        reasons.append(f"wide confidence interval (±{half_s * 1e3:.1f} ms > "
+                       f"±{max_ci_halfwidth_s * 1e3:g} ms)")
+    return reasons
+
+
+def _not_found_reason(max_lag_s: float, grid: _Grid, prs: Sequence[AlignmentPair],
+                      edge: bool) -> str:
+    """Why no offset was found, and what the user can do."""
+    shortest = min(_span_s(p.cam_time_s) for p in prs)
+    if not edge:
+        return ("not found: the signals do not overlap long enough within the search window "
+                f"(±{max_lag_s:g} s; a correlation needs {grid.min_overlap_s:.2f} s of "
+                f"overlap, the shortest camera recording spans {shortest:.2f} s)")
+    room = shortest - grid.min_overlap_s
+    wider = ("widen it ([alignment].max_offset_s, --max-offset-s) or give the offset "
+             "(time_offsets_s)")
+    if max_lag_s >= room:
+        wider = (f"beyond ±{room:.2f} s the recordings would overlap by less than "
+                 f"{grid.min_overlap_s:.2f} s, so a wider window cannot help; give the offset "
+                 "(time_offsets_s)")
+    return (f"not found: the best correlation is at the edge of the search window "
+            f"(±{max_lag_s:g} s) or of the lags with {grid.min_overlap_s:.2f} s of overlap; "
+            + wider)
+
+
 def estimate_joint_offset(
     pairs: Sequence[AlignmentPair],
     *,
     max_lag_s: float = 2.0,
     grid_step_s: float | None = None,
     min_overlap_s: float = 2.0,
+    min_overlap_fraction: float = 0.5,
     block_s: float = 2.0,
+    min_blocks: int = 8,
     n_boot: int = 200,
     ci_level: float = 0.95,
     seed: int = 0,
@@ -491,15 +674,19 @@ def estimate_joint_offset(
     the finest camera frame period) spanning exactly ``[-max_lag_s, +max_lag_s]``, each
     pair's reference features are interpolated (linearly) at the camera stamps minus ``d``
     and correlated with the camera's; the curve is the mean Pearson correlation over pairs
-    and channels. Its maximum is refined by a parabola through the neighbouring grid points.
+    and channels. A correlation needs ``min_overlap_s`` of overlap, or
+    ``min_overlap_fraction`` of the camera recording's span when that is shorter (an episode
+    of 2 s). Its maximum is refined by a parabola through the neighbouring grid points.
     The estimate is therefore always inside the window; a maximum on the window's first or
     last grid point (or beside a lag without enough overlap) is **not found**
-    (``found=False``, ``offset_s`` NaN), never an edge value.
+    (``found=False``, ``offset_s`` NaN), never an edge value; the reason says whether a wider
+    window can help.
 
     Confidence interval: ``n_boot`` bootstrap replicates (``numpy.random.default_rng(seed)``)
-    resample the blocks of ``block_s`` seconds of camera samples (all pairs' blocks pooled)
-    with replacement; each replicate's curve gives a peak (an edge peak counts as the edge);
-    the interval is the central ``ci_level`` of those peaks.
+    resample the blocks of camera samples (all pairs' blocks pooled) with replacement; a
+    block lasts ``block_s``, or a ``min_blocks``-th of the camera recording when that is
+    shorter; each replicate's curve gives a peak (an edge peak counts as the edge); the
+    interval is the central ``ci_level`` of those peaks.
 
     Trust rule (defaults chosen on simulated calibration seeds, docs/calibration.md):
     trustworthy when found, the interval's half-width is at most ``max_ci_halfwidth_s``, the
@@ -512,78 +699,32 @@ def estimate_joint_offset(
     if not max_lag_s > 0:
         raise ValueError(f"max_lag_s must be > 0, got {max_lag_s}")
     prs = [_check_pair(p) for p in pairs]
-    step = grid_step_s
-    if step is None:
-        step = 0.25 * min(float(np.median(np.diff(p.cam_time_s))) for p in prs)
-    if not step > 0:
-        raise ValueError(f"grid step must be > 0, got {step}")
-    n_grid = max(3, int(np.ceil(2.0 * max_lag_s / step)) + 1)
-    offsets = np.linspace(-max_lag_s, max_lag_s, n_grid)
-    step = float(offsets[1] - offsets[0])
-    min_n = max(3.0, min_overlap_s / float(np.median(np.diff(prs[0].cam_time_s))))
-    stats = [_pair_stats(p, offsets, block_s) for p in prs]
-    curve = _curve(stats, None, min_n)[0]
-
-    energies = []
-    for p in prs:
-        for ch in range(p.ref_features.shape[1]):
-            a, b = p.ref_features[:, ch], p.cam_features[:, ch]
-            if np.isfinite(a).sum() > 1 and np.isfinite(b).sum() > 1:
-                energies.append(min(float(np.nanstd(a)), float(np.nanstd(b))))
-    energy = float(np.max(energies)) if energies else float("nan")
-    common: dict[str, Any] = {"grid_step_s": step, "motion_energy": energy, "ci_level": ci_level,
-              "window_s": float(max_lag_s), "n_pairs": len(prs)}
+    grid = _grid(prs, max_lag_s, grid_step_s, min_overlap_s, min_overlap_fraction, block_s,
+                 min_blocks)
+    stats = [_pair_stats(p, grid.offsets, b) for p, b in zip(prs, grid.block_s, strict=True)]
+    curve = _curve(stats, None, grid.min_n)[0]
+    energy = _motion_energy(prs)
+    common: dict[str, Any] = {"grid_step_s": grid.step_s, "motion_energy": energy,
+                              "ci_level": ci_level, "window_s": float(max_lag_s),
+                              "n_pairs": len(prs)}
     if not np.any(np.isfinite(curve)):
-        return OffsetEstimate(
-            float("nan"), float("nan"), False,
-            "not found: the signals do not overlap long enough within the search window "
-            f"(±{max_lag_s:g} s)", found=False, **common)
+        return OffsetEstimate(float("nan"), float("nan"), False,
+                              _not_found_reason(max_lag_s, grid, prs, edge=False),
+                              found=False, **common)
     c = np.where(np.isfinite(curve), curve, -np.inf)
     k = int(np.argmax(c))
     peak = float(c[k])
-    lobe = _lobe(c, k)
-    others = [float(c[i]) for i in range(1, c.size - 1)
-              if not (lobe[0] <= i <= lobe[1]) and c[i] >= c[i - 1] and c[i] >= c[i + 1]
-              and np.isfinite(c[i])]
-    second = max(others) if others else float("nan")
-    edge = k == 0 or k == c.size - 1 or not (np.isfinite(c[k - 1]) and np.isfinite(c[k + 1]))
-    if edge:
-        return OffsetEstimate(
-            float("nan"), peak, False,
-            f"not found: the best correlation is at the edge of the search window "
-            f"(±{max_lag_s:g} s); widen it ([alignment].max_offset_s) or give the offset",
-            second_peak=second, found=False, **common)
-    offset = float(offsets[k] + _refine(c[None], np.array([k]))[0] * step)
-
-    # bootstrap over blocks
-    rng = np.random.default_rng(seed)
-    sizes = [st.shape[2] for st in stats]
-    n_total = int(sum(sizes))
-    counts = rng.multinomial(n_total, np.full(n_total, 1.0 / n_total), size=n_boot).astype(float)
-    splits = np.cumsum(sizes)[:-1]
-    wts = np.split(counts, splits, axis=1)
-    cb = _curve(stats, wts, min_n)
-    cb = np.where(np.isfinite(cb), cb, -np.inf)
-    kb = np.argmax(cb, axis=1)
-    ob = offsets[kb] + _refine(cb, kb) * step
-    ob = np.where(np.isfinite(cb.max(axis=1)), ob, np.nan)
-    ob = np.where(np.isfinite(ob), ob, offsets[kb])
-    alpha = 0.5 * (1.0 - ci_level)
-    lo, hi = (float(x) for x in np.quantile(ob, [alpha, 1.0 - alpha]))
+    second = _second_peak(c, k)
+    if k == 0 or k == c.size - 1 or not (np.isfinite(c[k - 1]) and np.isfinite(c[k + 1])):
+        return OffsetEstimate(float("nan"), peak, False,
+                              _not_found_reason(max_lag_s, grid, prs, edge=True),
+                              second_peak=second, found=False, **common)
+    offset = float(grid.offsets[k] + _refine(c[None], np.array([k]))[0] * grid.step_s)
+    lo, hi = _bootstrap_ci(stats, grid, n_boot, ci_level, seed)
     lo, hi = min(lo, offset), max(hi, offset)
-
-    reasons = []
-    if not np.isfinite(energy) or energy < min_motion:
-        reasons.append(f"too little motion (signal std {energy:.3g} < {min_motion:g}): a "
-                       "static trial?")
-    if peak < min_quality:
-        reasons.append(f"weak correlation peak ({peak:.2f} < {min_quality:g})")
-    if np.isfinite(second) and peak - second < min_peak_margin:
-        reasons.append(f"ambiguous peak: another lag correlates almost as well ({second:.2f} "
-                       f"vs {peak:.2f})")
-    if 0.5 * (hi - lo) > max_ci_halfwidth_s:
-        reasons.append(f"wide confidence interval (±{0.5 * (hi - lo) * 1e3:.1f} ms > "
-                       f"±{max_ci_halfwidth_s * 1e3:g} ms)")
+    reasons = _distrust(energy, peak, second, 0.5 * (hi - lo),
+                        max_ci_halfwidth_s=max_ci_halfwidth_s, min_quality=min_quality,
+                        min_peak_margin=min_peak_margin, min_motion=min_motion)
     return OffsetEstimate(
         offset_s=offset, quality=peak, trustworthy=not reasons, reason="; ".join(reasons),
         second_peak=second, found=True, ci_low_s=lo, ci_high_s=hi, **common)
@@ -635,18 +776,24 @@ def alignment_pair(
     rec: SkeletonRecording,
     *,
     smooth_s: float = 0.1,
+    angles: bool | None = None,
 ) -> AlignmentPair:
     """The :class:`AlignmentPair` of camera ``rec`` against ``reference`` (mocap joint
     centres, or another camera taken as the reference clock): :func:`motion_features` of the
-    joints of :data:`FEATURE_JOINTS` both have."""
+    joints of :data:`FEATURE_JOINTS` both have, with the joint angles (``angles``; None: when
+    ``rec`` spans less than :data:`SHORT_EPISODE_S`)."""
     names = [j for j in FEATURE_JOINTS if _has(reference, j) and _has(rec, j)]
     if not names:
         raise CalibrationError(
             f"no joint of {list(FEATURE_JOINTS)} is present in both recordings: no motion "
             "signal")
+    if angles is None:
+        t = np.asarray(rec.time_s, dtype=float)
+        angles = _span_s(t) < SHORT_EPISODE_S
     fr, _ = motion_features(_positions(reference, names), names, reference.time_s,
-                            smooth_s=smooth_s)
-    fc, _ = motion_features(_positions(rec, names), names, rec.time_s, smooth_s=smooth_s)
+                            smooth_s=smooth_s, angles=angles)
+    fc, _ = motion_features(_positions(rec, names), names, rec.time_s, smooth_s=smooth_s,
+                            angles=angles)
     return AlignmentPair(np.asarray(reference.time_s, dtype=float), fr,
                          np.asarray(rec.time_s, dtype=float), fc)
 
