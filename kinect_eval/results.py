@@ -94,6 +94,9 @@ class CameraEval:
     #: those Table 2 scores, :func:`kinect_eval.evaluation.angles.table2_frames`)
     angles_deg: np.ndarray | None = None
     angle_err_deg: np.ndarray | None = None
+    #: the angle between this camera's trunk direction (spine base -> neck) after its world
+    #: registration and the mocap's, over the trial's frames: {"mean": deg, "max": deg}
+    trunk_direction_deg: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass
@@ -172,3 +175,8 @@ class RunResult:
     #: per trial
     table4: pd.DataFrame = field(default_factory=pd.DataFrame)
     table4_by_trial: pd.DataFrame = field(default_factory=pd.DataFrame)
+    #: Table 2 in each evaluation frame, ``{"body": ..., "world": ...}``, whatever the run's
+    #: frame (``table2`` is the run's frame's); empty when not built
+    table2_by_frame: dict[str, pd.DataFrame] = field(default_factory=dict)
+    #: the improvements computed from the world frame's Table 2 (``improvements_world.csv``)
+    improvements_world: pd.DataFrame | None = None

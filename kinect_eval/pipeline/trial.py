@@ -46,6 +46,7 @@ from kinect_eval.evaluation.angles import angle_errors_deg, joint_angles
 from kinect_eval.evaluation.evaluate import (
     joint_errors_m,
     segment_errors_m,
+    trunk_direction_difference_deg,
 )
 from kinect_eval.fusion.engine import (
     DEFAULT_VARIANTS,
@@ -465,6 +466,8 @@ def _prepare_trial(ctx: RunContext, trial_index: int, at: _Where) -> TrialPrep:
                                    frame="body").astype(ERROR_DTYPE),
             "world": joint_errors_m(est_world, names, ref_at.positions_m,
                                     ref_at.names, frame="world").astype(ERROR_DTYPE)}
+        trunk = _mean_max(trunk_direction_difference_deg(est_world, names, ref_at.positions_m,
+                                                         ref_at.names))
         err = by_frame[opts.frame]
         lengths, seg_err = (a.astype(ERROR_DTYPE) for a in
                             segment_errors_m(est, names, ref_at.positions_m, ref_at.names))
@@ -480,6 +483,7 @@ def _prepare_trial(ctx: RunContext, trial_index: int, at: _Where) -> TrialPrep:
             n_frames=rec.n_frames, offset_info=loaded.clock_offsets[sid].as_dict(),
             joint_err_by_frame=by_frame, time_s=np.asarray(rec.time_s, dtype=float) - off[0],
             angles_deg=angles, angle_err_deg=angle_err,
+            trunk_direction_deg=trunk,
         ))
     t = timed(timings, "raw", t)
 
@@ -530,6 +534,15 @@ def _prepare_trial(ctx: RunContext, trial_index: int, at: _Where) -> TrialPrep:
                                      axis=1).astype(ERROR_DTYPE),
         reference_angles_deg=joint_angles(ref.positions_m, ref.names).astype(ERROR_DTYPE),
     )
+
+
+def _mean_max(values: np.ndarray) -> dict[str, float]:
+    """``{"mean", "max"}`` of the finite ``values`` (NaN when there is none)."""
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    if not v.size:
+        return {"mean": float("nan"), "max": float("nan")}
+    return {"mean": float(v.mean()), "max": float(v.max())}
 
 
 def chosen_sensors(sensors: Sequence[Any], sensor_model: str,

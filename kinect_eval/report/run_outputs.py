@@ -70,6 +70,12 @@ def write_run_outputs(result: RunResult, session: Session, stage: Path, timings:
         "table4_by_trial.csv": result.table4_by_trial,
         "table4_by_task.csv": table4_by_task(result.table4_by_trial),
     }
+    # the world frame beside the body frame, whatever --frame says; Table 3 (segment
+    # lengths) does not depend on the frame, so it has no world copy
+    if "world" in result.table2_by_frame:
+        csv["table2_joint_errors_world.csv"] = result.table2_by_frame["world"]
+    if result.improvements_world is not None:
+        csv["improvements_world.csv"] = result.improvements_world
     for name, df in csv.items():
         df.to_csv(stage / name, index=False, float_format="%.3f")
     t = timed(timings, "write_tables", t)
@@ -99,6 +105,7 @@ def write_run_outputs(result: RunResult, session: Session, stage: Path, timings:
             improvements=result.improvements, figure_pngs=(), summary=result.summary,
             parameters=result.parameters, versions=vers, lengths=result.lengths,
             table4=result.table4, angle_figures=angle_figs,
+            table2_by_frame=result.table2_by_frame,
         )
         t = timed(timings, "pdf", t)
     except BaseException:

@@ -31,6 +31,7 @@ OPTIONAL_MODEL_KEYS = frozenset({
     "bias_frame", "pelvis_error_mm", "swap_rate_per_min", "swap_duration_s",
     "swap_min_view_deg", "swap_leg_fraction", "loss_burst_rate_per_min", "loss_burst_s",
     "fov_deg", "error_model", "literature",
+    "clock_offset_range_s",
 })
 OPTIONAL_CAMERA_KEYS = frozenset({"reference_distance_m"})
 PROFILE_KEYS = frozenset({"name", "description", "breaks", "override"})
