@@ -135,8 +135,11 @@ def _check_fused_joints(paths: Sequence[Path], recs: Sequence[Any]) -> None:
     from kinect_eval.session.validate import never_measured
 
     lacking = [never_measured(r) for r in recs]
-    bad = [j for j in FUSED_JOINTS if all(j in m or r.layout.canonical_index(j) is None
-                                          for m, r in zip(lacking, recs, strict=True))]
+    # mapped but never measured (what the loaders used to refuse); a joint a layout does not
+    # map at all is left as it was
+    bad = [j for j in FUSED_JOINTS if any(j in m for m in lacking)
+           and all(j in m or r.layout.canonical_index(j) is None
+                   for m, r in zip(lacking, recs, strict=True))]
     if bad:
         raise KinectEvalError(
             f"{', '.join(map(str, paths))}: joint(s) {', '.join(bad)} missing (NaN) in every "

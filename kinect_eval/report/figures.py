@@ -796,13 +796,12 @@ def _overview_figure(summary: Mapping[str, Any], table2: pd.DataFrame, table3: p
     y -= 0.02
     fig.text(0.03, y - 0.01, "Body frame: each skeleton in its own (the paper's); world frame: "
              "the camera registered to the mocap. The tables that follow are in the "
-             f"{frame} frame; the world-frame Table 2 is table2_joint_errors_world.csv.",
-             fontsize=8)
-    header = [("Sensor", 1), ("Column", 1), ("Table 2 total,\nbody frame [mm]", 1),
-              ("Table 2 total,\nworld frame [mm]", 1), ("Table 3 total [mm]", 1),
+             f"{frame} frame (world: table2_joint_errors_world.csv).", fontsize=8)
+    header = [("Sensor", 1), ("Column", 1), ("Table 2 total, body [mm]", 1),
+              ("Table 2 total, world [mm]", 1), ("Table 3 total [mm]", 1),
               ("frames (Table 2)", 1)]
-    room = y - 0.05 - 0.2
-    row_h = min(0.024, room / (len(body) + 3)) if body else 0.024
+    room = y - 0.05 - 0.185
+    row_h = min(0.024, room / (len(body) + 2)) if body else 0.024
     y = _draw_grid(fig, top=y - 0.05, col_x=[0.03, 0.18, 0.33, 0.48, 0.63, 0.77, 0.89],
                    header_rows=[header], body=body, row_h=row_h,
                    fontsize=7.5 if len(body) > 14 else 8.5)

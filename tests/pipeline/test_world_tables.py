@@ -62,7 +62,7 @@ def test_first_page_gives_both_totals(runs) -> None:
     assert fused[2] == f"{tot['body']['mean_mm']:.0f} ± {tot['body']['sd_mm']:.0f}"
     assert fused[3] == f"{tot['world']['mean_mm']:.0f} ± {tot['world']['sd_mm']:.0f}"
     page = PdfReader(out / "report.pdf").pages[0].extract_text()
-    assert "body frame [mm]" in page and "world frame [mm]" in page
+    assert "Table 2 total, body [mm]" in page and "Table 2 total, world [mm]" in page
     assert "Trunk direction (spine base to neck)" in page
 
 
