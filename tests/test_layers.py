@@ -175,3 +175,33 @@ def test_every_sub_package_is_shipped() -> None:
                  ["tool"]["setuptools"]["packages"])
     found = {_module_name(p.parent / "__init__.py") for p in PACKAGE.rglob("__init__.py")}
     assert found - listed == set()
+
+
+def _longest(paths: list[Path]) -> list[tuple[int, str]]:
+    rows = []
+    for p in paths:
+        for node in ast.walk(ast.parse(p.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+                rows.append((node.end_lineno - node.lineno + 1,  # type: ignore[operator]
+                             f"{p.relative_to(PACKAGE.parent)}:{node.lineno} {node.name}"))
+    return sorted(rows, reverse=True)
+
+
+def test_no_function_over_100_lines() -> None:
+    """From the ``def`` line to its last line, decorators excluded, compiled kernels too."""
+    paths = [*PACKAGE.rglob("*.py"), *(PACKAGE.parent / "cli").rglob("*.py")]
+    assert [r for r in _longest(paths) if r[0] > 100] == []
+
+
+def test_no_ticket_numbers_in_code_docs_or_data() -> None:
+    """Code and what users read say what a thing does, not which ticket asked for it."""
+    import re
+
+    root = PACKAGE.parent
+    files = [*PACKAGE.rglob("*.py"), *(root / "cli").rglob("*.py"), *(root / "docs").glob("*.md"),
+             *(root / "protocols").rglob("*.toml"), root / "README.md", root / "Makefile",
+             root / "pyproject.toml", root / ".ci" / "run"]
+    pat = re.compile(r"\bissues? #?\d+", re.IGNORECASE)
+    hits = [f"{p.relative_to(root)}: {m.group(0)}" for p in files if p.is_file()
+            for m in pat.finditer(p.read_text(encoding="utf-8"))]
+    assert hits == []
