@@ -1,8 +1,10 @@
 """Writing a run's outputs: tables, figures, the PDF report, ``run.json``, fused skeletons.
 
 :func:`write_run_outputs` fills a staging folder (``kinect_eval.io.atomic.staged_folder``, so
-the output folder appears whole or not at all); :func:`write_fused` writes one fusion
-variant's joint centres (CSV and C3D, mocap frame) as soon as a worker has them.
+the output folder appears whole or not at all; the angle curves' files are written by a forked
+child, :func:`in_background`, beside the report); :func:`write_fused` writes one fusion
+variant's joint centres (CSV and C3D, mocap frame) and its joint angles
+(:func:`fused_angles_csv`) as soon as a worker has them.
 """
 
 from __future__ import annotations
