@@ -8,7 +8,9 @@ cores busy, so the tier takes about half the time it would one test after the ot
 
 from __future__ import annotations
 
+import json
 import sys
+import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -42,13 +44,23 @@ def cohort_dir(work) -> Path:
 
 
 @pytest.fixture(scope="session", autouse=True)
-def lanes(request):
+def lanes(request, work):
     """The selected tests' background bodies (``faultkit.LANES``), started now, in order;
     their fixtures are made here, in the main thread."""
     selected = {getattr(item, "originalname", item.name) for item in request.session.items}
     todo = [(name, fn, {f: request.getfixturevalue(f) for f in fixtures})
             for name, (fn, fixtures) in LANES.items() if name in selected]
     pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="faults-lane")
-    futures = {name: pool.submit(fn, **kw) for name, fn, kw in todo}
+    took: dict[str, float] = {}
+
+    def timed(name, fn, kw):
+        t0 = time.monotonic()
+        try:
+            fn(**kw)
+        finally:
+            took[name] = round(time.monotonic() - t0, 1)
+
+    futures = {name: pool.submit(timed, name, fn, kw) for name, fn, kw in todo}
     yield futures
     pool.shutdown(wait=True)
+    (work / "lanes.json").write_text(json.dumps(took, indent=1))  # how long each body took

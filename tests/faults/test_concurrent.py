@@ -66,19 +66,3 @@ def test_a_second_simulate_fails_at_once_or_waits(work):
     assert trees[1] in seen or not seen  # the first run's output was in place before
     assert tree(out) == trees[2]
     assert beside(out) == []
-
-
-def test_a_killed_holder_never_blocks(work):
-    """A run killed while holding the lock (its lock file stays, unlocked): the next run
-    proceeds, and removes what the killed one left."""
-    base = work / "stale-lock"
-    logs = base / "logs"
-    out = base / "out"
-    a = start(["simulate", str(out), *SMALL, "--seed", "1"], logs,
-              env={"KINECT_EVAL_FAULT_PAUSE": "commit"})
-    assert wait_until(lambda: stopped(a.pid) or a.popen.poll() is not None), a.stderr
-    a.popen.kill()
-    a.wait()
-    assert (base / ".out.lock").exists() and len(beside(out)) == 2  # lock, staging folder
-    ok(run(["simulate", str(out), *SMALL, "--seed", "1"], logs))
-    assert beside(out) == [] and (out / "session.toml").is_file()

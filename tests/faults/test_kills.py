@@ -8,6 +8,7 @@ are gone; the next successful run of the same command leaves nothing beside the 
 
 from __future__ import annotations
 
+import os
 import signal
 import time
 from collections.abc import Callable
@@ -73,6 +74,8 @@ def _kill_scenario(args: Args, out: Path, logs: Path, rng: np.random.Generator, 
         took = took or time.monotonic() - p.t0
         if point == "commit":   # stopped with the new output staged beside, unswapped
             assert tree(out) == before
+            # its lock file stays (unlocked: the kernel released it): the next run proceeds
+            assert (out.parent / f".{out.name}.lock").is_file()
         else:                   # swapped: the new output is in place, whole
             complete.append(tree(out))
         assert beside(out), "a kill in the final rename leaves its staging folder"
@@ -181,10 +184,12 @@ def test_run_stops_on_a_signal_with_its_workers(session_dir, work, sig):
     p = start(args, base / "logs")
     assert wait_until(lambda: len(descendants(p.pid)) >= 2 or p.popen.poll() is not None), \
         "no worker process started"
-    if sig == signal.SIGTERM:
+    if sig == signal.SIGTERM:  # the run and its workers frozen meanwhile (its own group)
+        os.killpg(p.pid, signal.SIGSTOP)
         second = run(args, base / "logs")
         assert second.popen.returncode == 1
         assert f"another kinect-eval run is writing it (pid {p.pid} " in one_line(second.stderr)
+        os.killpg(p.pid, signal.SIGCONT)
     time.sleep(float(rng.uniform(0.0, 0.5)))
     kids = descendants(p.pid)
     assert p.popen.poll() is None and kids, p.stderr
