@@ -244,6 +244,9 @@ def output_lock(out_dir: str | Path, *, wait: bool = False,
             held.depth -= 1
         return
     path = lock_file(out)
+    # the folders the lock has to create: removed again on release when no output came of
+    # the run (a refused or failed run leaves the disk as it found it)
+    made = [d for d in (path.parent, *path.parent.parents) if not os.path.lexists(d)]
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd = _acquire(path, out, wait, on_wait)
@@ -265,6 +268,10 @@ def output_lock(out_dir: str | Path, *, wait: bool = False,
         with contextlib.suppress(OSError):
             path.unlink()  # while still held: a waiter then sees another file and retries
         os.close(fd)
+        if not os.path.lexists(out):
+            for d in made:  # deepest first; a folder something else wrote into stays
+                with contextlib.suppress(OSError):
+                    d.rmdir()
 
 
 def _leftover_patterns(name: str) -> tuple[re.Pattern[str], re.Pattern[str], re.Pattern[str]]:
