@@ -174,12 +174,12 @@ class FusionConfig:
     ar_alpha_min: float = 0.01
     ar_alpha_max: float = 100.0
     ar_per_sensor: bool = True
-    #: where R comes from: ``"session"`` (default) the cameras' own noise estimated from the
+    #: where R comes from: ``"session"`` the cameras' own noise estimated from the
     #: session's recordings (:mod:`kinect_eval.fusion.noise`: per camera, joint and tracking
-    #: level; ``sigma_*_m`` are then only its fallbacks), or ``"protocol"`` the paper's
-    #: constants ``sigma_tracked_m`` / ``sigma_inferred_m``. Either is multiplied by
+    #: level; ``sigma_*_m`` are then only its fallbacks), or ``"protocol"`` (default) the
+    #: paper's constants ``sigma_tracked_m`` / ``sigma_inferred_m``. Either is multiplied by
     #: ``[fusion.joint_sigma_scale]`` and divided by the heuristics of ``H``.
-    noise: str = "session"
+    noise: str = "protocol"
 
     def __post_init__(self) -> None:
         pos = ("delta_max_s", "sigma_tracked_m", "sigma_inferred_m", "init_window_s",
